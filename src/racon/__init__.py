@@ -1,0 +1,3 @@
+"""RACon motion service: retrieval-augmented physics character control."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,133 @@
+"""The `racon` command line."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from racon.database import registry
+from racon.database.build import build_database, config_from_files, load_config
+from racon.database.clipdb import DatabaseError
+from racon.database.summary import summarize
+from racon.motion.errors import MotionFormatError
+
+app = typer.Typer(help="RACon motion service: retrieval-augmented physics character control.",
+                  no_args_is_help=True)
+db_app = typer.Typer(help="Clip databases: build, list, inspect.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+console = Console(stderr=True)
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "databases"
+
+
+def _progress(items: Iterable, total: int, label: str):
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        task = bar.add_task(label, total=total)
+        for item in items:
+            yield item
+            bar.advance(task)
+
+
+def _fail(message: str) -> typer.Exit:
+    console.print(f"[red]error:[/red] {message}")
+    return typer.Exit(code=2)
+
+
+@db_app.command("build")
+def db_build(
+    inputs: Annotated[list[Path] | None, typer.Argument(help="a config (.yaml) or motion files")] = None,
+    name: Annotated[str | None, typer.Option(help="database name (for motion files)")] = None,
+    fmt: Annotated[str | None, typer.Option("--format", help="deepmimic, cmu_amp, bvh, amass")] = None,
+    skeleton: Annotated[str | None, typer.Option(help="BVH skeleton mapping name or file")] = None,
+    licence: Annotated[str, typer.Option(help="licence key recorded in the manifest")] = "user",
+    stride: Annotated[int, typer.Option(min=1, help="frames between clip starts")] = 5,
+    mirror: Annotated[bool, typer.Option(help="add mirrored copies")] = True,
+    out: Annotated[Path | None, typer.Option(help="folder to write databases into")] = None,
+    defaults: Annotated[bool, typer.Option("--defaults", help="build every config in configs/databases")] = False,
+) -> None:
+    """Build databases from configs or from motion files."""
+    configs = []
+    if defaults:
+        configs += [(load_config(p), str(p.relative_to(CONFIG_DIR.parents[1]))) for p in sorted(CONFIG_DIR.glob("*.yaml"))]
+    files = [p for p in inputs or [] if p.suffix not in (".yaml", ".yml")]
+    configs += [(load_config(p), str(p)) for p in inputs or [] if p.suffix in (".yaml", ".yml")]
+    if files:
+        if not name:
+            raise _fail("building from motion files needs --name")
+        missing = [str(f) for f in files if not f.exists()]
+        if missing:
+            raise _fail(f"no such file: {', '.join(missing)}")
+        configs.append((config_from_files(name, files, fmt, skeleton, licence, stride, mirror), None))
+    if not configs:
+        raise _fail("give a config, motion files, or --defaults")
+    for config, path in configs:
+        try:
+            db = build_database(config, progress=_progress, config_path=path)
+        except FileNotFoundError as exc:
+            if config.sources and all(s.root.startswith("shared:") for s in config.sources):
+                console.print(f"[yellow]skipped[/yellow] {config.name}: {exc}")
+                continue
+            raise _fail(f"{config.name}: {exc}") from exc
+        except (MotionFormatError, DatabaseError) as exc:
+            raise _fail(str(exc)) from exc
+        target_dir = out or (registry.cache_dir() / "databases" if _is_restricted(db) else registry.default_dir())
+        folder = db.save(target_dir / config.name)
+        console.print(f"[green]built[/green] {config.name}: {db.num_clips} clips, "
+                      f"{db.manifest['duration_s']} s -> {folder}")
+
+
+def _is_restricted(db) -> bool:
+    """Databases with non-commercial data never go into the repository's data folder."""
+    return any(not lic.get("commercial_use", True) for lic in db.manifest["licences"].values())
+
+
+@db_app.command("list")
+def db_list() -> None:
+    """List the databases on the search path."""
+    table = Table("name", "clips", "duration (s)", "speed (m/s)", "licences", "path")
+    for folder in registry.list_databases():
+        try:
+            s = summarize(registry.load(str(folder)))
+        except DatabaseError as exc:
+            table.add_row(folder.name, "-", "-", "-", "-", f"unreadable: {exc}")
+            continue
+        table.add_row(s["name"], str(s["clips"]), f"{s['duration_s']:.0f}",
+                      f"{s['speed_mps']['min']:.1f}-{s['speed_mps']['max']:.1f}",
+                      ", ".join(s["licences"]), str(folder))
+    Console().print(table)
+
+
+@db_app.command("inspect")
+def db_inspect(
+    name: str,
+    as_json: Annotated[bool, typer.Option("--json", help="machine-readable output")] = False,
+) -> None:
+    """Counts, duration, speed and turning histograms of one database."""
+    try:
+        s = summarize(registry.load(name))
+    except DatabaseError as exc:
+        raise _fail(str(exc)) from exc
+    if as_json:
+        typer.echo(json.dumps(s, indent=1))
+        return
+    out = Console()
+    out.print(f"[bold]{s['name']}[/bold]: {s['description']}")
+    out.print(f"{s['clips']} clips of {s['clip_frames']} frames (stride {s['stride']}) from "
+              f"{s['motions']} motions, {s['duration_s']:.0f} s at {s['fps']:.0f} fps; "
+              f"layout {s['feature_layout']} ({s['feature_width']} wide)")
+    out.print(f"licences: {', '.join(s['licences'])}; derived: {', '.join(s['derived_by_project']) or 'none'}")
+    for label, key, unit in (("speed", "speed_mps", "m/s"), ("turn per clip", "turn_deg_per_clip", "deg")):
+        table = Table(f"{label} ({unit})", "clips", "")
+        hist = s[key]["histogram"]
+        top = max(h["clips"] for h in hist) or 1
+        for h in hist:
+            table.add_row(f"{h['from']:g} .. {h['to']:g}", str(h["clips"]), "#" * round(30 * h["clips"] / top))
+        out.print(table)

@@ -1,0 +1,1 @@
+"""Clip databases: building, storing and inspecting the key/value tables of retrieval."""

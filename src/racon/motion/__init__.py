@@ -1,0 +1,1 @@
+"""Motion data: importers, retargeting onto the humanoid, the shared motion representation."""

@@ -1,0 +1,80 @@
+"""Quaternion helpers. The project stores quaternions as wxyz (MuJoCo's order); scipy's
+Rotation does the arithmetic."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def rot(q_wxyz: np.ndarray) -> Rotation:
+    """A scipy Rotation (flattened over leading axes) from wxyz quaternions."""
+    return Rotation.from_quat(np.asarray(q_wxyz, dtype=float).reshape(-1, 4), scalar_first=True)
+
+
+def wxyz(r: Rotation, shape: tuple[int, ...]) -> np.ndarray:
+    """wxyz quaternions of ``r`` reshaped to ``shape + (4,)``, with w >= 0."""
+    q = r.as_quat(scalar_first=True)
+    q = np.where(q[:, :1] < 0, -q, q)
+    return q.reshape(*shape, 4)
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of wxyz quaternion arrays (broadcasting)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def conjugate(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def yaw(q: np.ndarray) -> np.ndarray:
+    """Heading angle about +Z of the body's +X axis, for wxyz quaternions (...,4)."""
+    fwd = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), q.shape[:-1] + (3,)))
+    return np.arctan2(fwd[..., 1], fwd[..., 0])
+
+
+def from_yaw(angle: np.ndarray) -> np.ndarray:
+    """wxyz quaternions of rotations by ``angle`` about +Z."""
+    half = 0.5 * np.asarray(angle)
+    zeros = np.zeros_like(half)
+    return np.stack([np.cos(half), zeros, zeros, np.sin(half)], axis=-1)
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Spherical interpolation between wxyz quaternion arrays; ``t`` has shape (..., 1)."""
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)  # the shorter way round
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    near = sin < 1e-6  # nearly identical: linear interpolation is exact enough
+    safe = np.where(near, 1.0, sin)
+    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    w1 = np.where(near, t, np.sin(t * theta) / safe)
+    out = w0 * q0 + w1 * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def angle_between(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Rotation angle (radians) between wxyz quaternion arrays."""
+    dot = np.abs(np.sum(q0 * q1, axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))

@@ -1,0 +1,1 @@
+"""Physics simulation of the humanoid (MuJoCo)."""

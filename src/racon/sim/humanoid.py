@@ -1,0 +1,174 @@
+"""The simulated humanoid: its MuJoCo model and the layout of its joints, read from the MJCF.
+
+Everything that other modules need to know about the character (body order, which hinges
+make up each joint, limits, end effectors) is derived here from the model itself, so the
+MJCF is the single place where the humanoid is defined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+
+import mujoco
+import numpy as np
+
+MJCF_PATH = resources.files("racon.sim") / "assets" / "humanoid.xml"
+
+# qpos = root position (3), root quaternion wxyz (4), then one angle per hinge.
+ROOT_QPOS = 7
+ROOT_QVEL = 6
+END_EFFECTORS = ("head", "right_hand", "left_hand", "right_foot", "left_foot")
+FEET = ("right_foot", "left_foot")
+# Pairs swapped by left/right mirroring; the names are the same after swapping the prefix.
+MIRROR_PREFIXES = ("right_", "left_")
+
+
+@dataclass(frozen=True)
+class JointGroup:
+    """The hinges that rotate one body relative to its parent (3 for spherical, 1 for hinge)."""
+
+    body: str
+    body_index: int  # index among the humanoid's bodies (0 = pelvis); world is excluded
+    names: tuple[str, ...]
+    dofs: tuple[int, ...]  # indices into the 28 joint angles
+    axes: np.ndarray  # (n, 3) hinge axes in the body frame, in the order of the hinges
+
+
+@dataclass(frozen=True)
+class HumanoidLayout:
+    body_names: tuple[str, ...]  # 15 bodies, MuJoCo order, pelvis first
+    parents: np.ndarray  # (15,) parent index into body_names, -1 for the pelvis
+    joint_names: tuple[str, ...]  # 28 hinges, qpos order after the root
+    groups: tuple[JointGroup, ...]  # one per body that has hinges
+    lower: np.ndarray  # (28,) joint limits, radians
+    upper: np.ndarray
+    total_mass: float
+
+    @property
+    def num_bodies(self) -> int:
+        return len(self.body_names)
+
+    @property
+    def num_dofs(self) -> int:
+        return len(self.joint_names)
+
+    def body_index(self, name: str) -> int:
+        return self.body_names.index(name)
+
+    def body_indices(self, names: tuple[str, ...]) -> np.ndarray:
+        return np.array([self.body_names.index(n) for n in names])
+
+    def mirror_permutation(self) -> np.ndarray:
+        """Body permutation that swaps left and right."""
+        return np.array([self.body_names.index(mirror_name(n)) for n in self.body_names])
+
+
+def mirror_name(name: str) -> str:
+    right, left = MIRROR_PREFIXES
+    if name.startswith(right):
+        return left + name[len(right) :]
+    if name.startswith(left):
+        return right + name[len(left) :]
+    return name
+
+
+@cache
+def load_model() -> mujoco.MjModel:
+    """The humanoid model; cached because compiling the MJCF takes milliseconds."""
+    return mujoco.MjModel.from_xml_path(str(MJCF_PATH))
+
+
+@cache
+def layout() -> HumanoidLayout:
+    return layout_of(load_model())
+
+
+def layout_of(model: mujoco.MjModel) -> HumanoidLayout:
+    # Body 0 is MuJoCo's world; the humanoid's bodies follow in depth-first order.
+    body_names = tuple(model.body(i).name for i in range(1, model.nbody))
+    parents = np.array([model.body_parentid[i] - 1 for i in range(1, model.nbody)])
+    hinge_ids = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    joint_names = tuple(model.joint(j).name for j in hinge_ids)
+    groups = []
+    for b, name in enumerate(body_names[1:], start=1):
+        ids = [j for j in hinge_ids if model.jnt_bodyid[j] == b + 1]
+        if not ids:  # hands are welded to the forearms
+            continue
+        dofs = tuple(hinge_ids.index(j) for j in ids)
+        groups.append(
+            JointGroup(
+                body=name,
+                body_index=b,
+                names=tuple(model.joint(j).name for j in ids),
+                dofs=dofs,
+                axes=np.array([model.jnt_axis[j] for j in ids]),
+            )
+        )
+    ranges = np.array([model.jnt_range[j] for j in hinge_ids])
+    return HumanoidLayout(
+        body_names=body_names,
+        parents=parents,
+        joint_names=joint_names,
+        groups=tuple(groups),
+        lower=ranges[:, 0].copy(),
+        upper=ranges[:, 1].copy(),
+        total_mass=float(model.body_mass.sum()),
+    )
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Forward kinematics of a qpos sequence."""
+
+    body_pos: np.ndarray  # (T, 15, 3) world positions of the body frames
+    body_quat: np.ndarray  # (T, 15, 4) world orientations, wxyz
+    lowest_point: np.ndarray  # (T, 15) height of each body's lowest geometry point
+
+
+def forward_kinematics(qpos: np.ndarray, model: mujoco.MjModel | None = None) -> Kinematics:
+    """Body poses and lowest geometry points for every frame of ``qpos`` (T, 35)."""
+    model = model or load_model()
+    data = mujoco.MjData(model)
+    frames = qpos.shape[0]
+    nb = model.nbody - 1
+    body_pos = np.empty((frames, nb, 3))
+    body_quat = np.empty((frames, nb, 4))
+    geom_low = np.empty((frames, model.ngeom))
+    corners = _box_corner_signs()
+    for t in range(frames):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        body_pos[t] = data.xpos[1:]
+        body_quat[t] = data.xquat[1:]
+        geom_low[t] = _geom_lowest_points(model, data, corners)
+    lowest = np.full((frames, nb), np.inf)
+    for g in range(model.ngeom):
+        b = model.geom_bodyid[g] - 1
+        if b >= 0:
+            lowest[:, b] = np.minimum(lowest[:, b], geom_low[:, g])
+    return Kinematics(body_pos=body_pos, body_quat=body_quat, lowest_point=lowest)
+
+
+def _box_corner_signs() -> np.ndarray:
+    return np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+
+
+def _geom_lowest_points(model: mujoco.MjModel, data: mujoco.MjData, corners: np.ndarray):
+    """Lowest world height of each geom (the floor plane reports +inf)."""
+    low = np.full(model.ngeom, np.inf)
+    for g in range(model.ngeom):
+        gtype = model.geom_type[g]
+        z = data.geom_xpos[g, 2]
+        size = model.geom_size[g]
+        if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+            low[g] = z - size[0]
+        elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            # The capsule's axis is the geom's local z; its half length is size[1].
+            axis_z = data.geom_xmat[g, 8]
+            low[g] = z - abs(axis_z) * size[1] - size[0]
+        elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
+            rot = data.geom_xmat[g].reshape(3, 3)
+            low[g] = z + np.min((corners * size) @ rot[2])
+    return low
