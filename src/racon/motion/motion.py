@@ -109,3 +109,16 @@ def motion_from_arrays(arrays) -> Motion:
         provenance=meta["provenance"],
         **{k: np.asarray(arrays[k]) for k in _ARRAYS},
     )
+
+
+def windowed_speed(times: np.ndarray, xy: np.ndarray, window_s: float = 0.5) -> float:
+    """Mean horizontal speed over consecutive windows of ``window_s`` (m/s).
+
+    Path length over windows rather than frame to frame, so capture jitter and the
+    frame rate do not change the figure; used to compare a retargeted clip to its source.
+    """
+    edges = np.arange(times[0], times[-1] + 1e-9, window_s)
+    if edges.size < 2:
+        return float(np.linalg.norm(xy[-1] - xy[0]) / max(times[-1] - times[0], 1e-9))
+    pts = np.column_stack([np.interp(edges, times, xy[:, k]) for k in range(2)])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() / (edges[-1] - edges[0]))

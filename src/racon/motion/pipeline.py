@@ -4,9 +4,10 @@ The same steps for every source, so every database is built alike:
 1. split at capture glitches (a frame where the pose jumps faster than a body can move);
 2. resample to the target rate;
 3. decompose local rotations into hinge angles, clamped to the joint limits;
-4. forward kinematics, then one vertical offset per clip so the character stands on the
-   floor (source skeletons have other leg lengths than the humanoid);
-5. velocities by central differences.
+4. forward kinematics, then a floor fit per clip so the character stands on the floor
+   (source skeletons have other leg lengths than the humanoid);
+5. feet that touch the floor are turned flat by their ankles;
+6. velocities by central differences.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from racon.motion import quat
 from racon.motion.joint_angles import local_quats_to_angles
 from racon.motion.motion import DEFAULT_FPS, Motion, motion_from_qpos
 from racon.motion.pose import PoseSequence
-from racon.sim.humanoid import Kinematics, forward_kinematics, layout
+from racon.sim.humanoid import FEET, ROOT_QPOS, forward_kinematics, layout
 
 # A human body part does not turn faster than about 30 rad/s, nor does the pelvis move at
 # over 15 m/s; faster changes between two source frames are capture glitches.
@@ -30,6 +31,12 @@ MIN_DURATION_S = 0.5
 # lowest in its window, and a slope absorbs the slow height drift of some captures).
 CONTACT_WINDOW_S = 1.0
 CONTACT_BAND_M = 0.02
+# Feet whose lowest point is within FLAT_FULL_M of the floor are turned flat (their sole's
+# up axis made vertical by the ankle); the correction fades out linearly up to FLAT_NONE_M.
+# Retargeted feet keep a few degrees of roll from the source skeleton, and a foot standing
+# on one edge cannot balance a physics character.
+FLAT_FULL_M = 0.01
+FLAT_NONE_M = 0.05
 
 
 def glitch_free_segments(pose: PoseSequence) -> list[tuple[int, int]]:
@@ -72,6 +79,36 @@ def floor_height(lowest: np.ndarray, fps: float) -> np.ndarray:
     return intercept + slope * t
 
 
+def flatten_feet(qpos: np.ndarray, body_quat: np.ndarray, lowest: np.ndarray) -> float:
+    """Re-solve the ankles in place so feet near the floor lie flat; returns the share of
+    foot-frames changed."""
+    lay = layout()
+    changed = 0
+    up = np.array([0.0, 0.0, 1.0])
+    for group in lay.groups:
+        if group.body not in FEET:
+            continue
+        foot = group.body_index
+        weight = np.clip((FLAT_NONE_M - lowest[:, foot]) / (FLAT_NONE_M - FLAT_FULL_M), 0.0, 1.0)
+        world = body_quat[:, foot]
+        sole_up = quat.rotate(world, np.broadcast_to(up, world.shape[:-1] + (3,)))
+        axis = np.cross(sole_up, up)
+        angle = np.arctan2(np.linalg.norm(axis, axis=1), sole_up @ up) * weight
+        norm = np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+        half = 0.5 * angle[:, None]
+        fix = np.concatenate([np.cos(half), np.sin(half) * axis / norm], axis=1)
+        flat = quat.multiply(fix, world)
+        local = quat.multiply(quat.conjugate(body_quat[:, lay.parents[foot]]), flat)
+        full = np.zeros((qpos.shape[0], lay.num_bodies, 4))
+        full[..., 0] = 1.0
+        full[:, foot] = local
+        angles = local_quats_to_angles(full, lay).values
+        dofs = list(group.dofs)
+        qpos[:, ROOT_QPOS + np.array(dofs)] = angles[:, dofs]
+        changed += int((weight > 0).sum())
+    return changed / (2 * qpos.shape[0])
+
+
 def _to_motion(pose: PoseSequence, fps: float, frames: tuple[int, int], total: int) -> Motion:
     lay = layout()
     angles = local_quats_to_angles(pose.local_quats, lay)
@@ -80,11 +117,13 @@ def _to_motion(pose: PoseSequence, fps: float, frames: tuple[int, int], total: i
     kin = forward_kinematics(qpos)
     offset = floor_height(kin.lowest_point.min(axis=1), fps)
     qpos[:, 2] -= offset
-    shifted = Kinematics(
-        body_pos=kin.body_pos - offset[:, None, None] * np.array([0.0, 0.0, 1.0]),
-        body_quat=kin.body_quat,
-        lowest_point=kin.lowest_point - offset[:, None],
-    )
+    flattened = flatten_feet(qpos, kin.body_quat, kin.lowest_point - offset[:, None])
+    # Flat feet reach lower or higher than tilted ones: fit the floor once more.
+    kin = forward_kinematics(qpos)
+    refit = floor_height(kin.lowest_point.min(axis=1), fps)
+    qpos[:, 2] -= refit
+    offset += refit
+    kin = forward_kinematics(qpos)
     provenance = {
         "source": pose.source,
         "format": pose.source_format,
@@ -94,8 +133,9 @@ def _to_motion(pose: PoseSequence, fps: float, frames: tuple[int, int], total: i
         "ground_offset_m": round(float(offset.mean()), 4),
         "ground_drift_m": round(float(offset[-1] - offset[0]), 4),
         "clamped_fraction": round(angles.clamped_fraction, 5),
+        "feet_flattened_fraction": round(flattened, 4),
         "worst_limit_excess_deg": round(float(np.degrees(angles.worst_excess_rad)), 2),
         "derived": [],
         **pose.notes,
     }
-    return motion_from_qpos(pose.name, qpos, fps, provenance, kin=shifted)
+    return motion_from_qpos(pose.name, qpos, fps, provenance, kin=kin)

@@ -3,7 +3,7 @@
 A skeleton mapping (a small TOML file in ``racon/motion/mappings/``) names, for each
 humanoid body, the source joint that drives it and a bone that fixes its rest direction.
 Both skeletons' rest poses give each mapped bone a frame (the bone's direction, plus the
-character's forward direction, or up for bones that point forward like feet). A humanoid
+character's forward direction; for feet, the sole's up direction and the toes). A humanoid
 body then takes the source joint's world rotation, corrected by the fixed rotation between
 the two rest frames:
 
@@ -71,9 +71,9 @@ Direction = str | tuple[float, float, float]
 class BoneSpec:
     joint: str  # the source joint whose rotation drives the body
     toward: Direction  # the bone's rest direction
-    # The rest direction that matches the humanoid's second axis (forward; up for feet).
-    # Defaults to the skeleton's rest forward/up, right when rest rotations are identity
-    # (CMU, SMPL); skeletons whose joints carry rotated local frames (Bandai) give it.
+    # The rest direction that matches the character's forward (for feet: the sole's up).
+    # Defaults to the skeleton's rest forward/up, right when a joint's rest frame is the
+    # world's; skeletons whose joint frames are rotated (Bandai, CMU feet) give it.
     secondary: Direction | None = None
 
 
@@ -172,13 +172,9 @@ def _direction(spec: Direction, joint: str, rest_pos: dict[str, np.ndarray]) -> 
     return np.asarray(spec, dtype=float)
 
 
-def _frame(primary: np.ndarray, forward: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
-    """Orthonormal frame (columns) from a bone direction and the character's forward axis.
-
-    Bones that point (nearly) forward, like feet, use the up axis as the second direction.
-    """
+def _frame(primary: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Orthonormal frame (columns): ``primary`` exactly, ``second`` made orthogonal to it."""
     e1 = primary / np.linalg.norm(primary)
-    second = forward if up is None or abs(e1 @ forward) < 0.7 else up
     e2 = second - (second @ e1) * e1
     e2 /= np.linalg.norm(e2)
     return np.stack([e1, e2, np.cross(e1, e2)], axis=1)
@@ -191,11 +187,15 @@ def rest_corrections(mapping: SkeletonMapping, rest_pos: dict[str, np.ndarray]) 
         bone = _direction(spec.toward, spec.joint, rest_pos)
         if np.linalg.norm(bone) < 1e-9:
             raise ValueError(f"mapping '{mapping.name}': zero-length rest bone for {body}")
-        if spec.secondary is None:
-            f_src = _frame(bone, mapping.rest_forward, mapping.rest_up)
+        ours = HUMANOID_BONES[body]
+        if abs(ours @ HUMANOID_FORWARD) > 0.7:
+            # Feet: the sole's up direction is what must match (a foot flat on the floor
+            # stays flat); the toe direction only fixes the heading about it.
+            up = mapping.rest_up if spec.secondary is None else _direction(spec.secondary, spec.joint, rest_pos)
+            f_src, f_hum = _frame(up, bone), _frame(HUMANOID_UP, ours)
         else:
-            f_src = _frame(bone, _direction(spec.secondary, spec.joint, rest_pos))
-        f_hum = _frame(HUMANOID_BONES[body], HUMANOID_FORWARD, HUMANOID_UP)
+            second = mapping.rest_forward if spec.secondary is None else _direction(spec.secondary, spec.joint, rest_pos)
+            f_src, f_hum = _frame(bone, second), _frame(ours, HUMANOID_FORWARD)
         out[body] = f_src @ f_hum.T
     return out
 
