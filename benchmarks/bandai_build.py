@@ -35,14 +35,27 @@ def main() -> None:
         db.save(cache_dir() / "databases" / name)
         seconds = time.perf_counter() - start
         total_clips += db.num_clips
-        rows.append({"database": name, "clips": db.num_clips, "motions": db.manifest["num_motions"],
-                     "duration_s": db.manifest["duration_s"], "build_s": round(seconds, 1)})
+        rows.append(
+            {
+                "database": name,
+                "clips": db.num_clips,
+                "motions": db.manifest["num_motions"],
+                "duration_s": db.manifest["duration_s"],
+                "build_s": round(seconds, 1),
+            }
+        )
         print(f"{name:14s} {db.num_clips:7d} clips  {seconds:6.1f} s", flush=True)
     wall = time.perf_counter() - t0
     print(f"{'total':14s} {total_clips:7d} clips  {wall:6.1f} s  (target: >= 50000 clips, < 600 s)")
-    result = {"benchmark": "bandai_build", "machine": platform.processor() or platform.machine(),
-              "cpus": __import__("os").cpu_count(), "databases": rows, "total_clips": total_clips,
-              "wall_s": round(wall, 1), "date": time.strftime("%Y-%m-%d")}
+    result = {
+        "benchmark": "bandai_build",
+        "machine": platform.processor() or platform.machine(),
+        "cpus": __import__("os").cpu_count(),
+        "databases": rows,
+        "total_clips": total_clips,
+        "wall_s": round(wall, 1),
+        "date": time.strftime("%Y-%m-%d"),
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
 

@@ -27,7 +27,10 @@ def bandai_member(mocap: Path, tmp_path_factory):
 
     def extract(member: str) -> Path:
         target = out / Path(member).name
-        with zipfile.ZipFile(mocap / "bandai" / "bandai-locomotion.zip") as z, z.open(member) as src:
+        with (
+            zipfile.ZipFile(mocap / "bandai" / "bandai-locomotion.zip") as z,
+            z.open(member) as src,
+        ):
             with target.open("wb") as dst:
                 shutil.copyfileobj(src, dst)
         return target

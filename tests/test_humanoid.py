@@ -13,9 +13,9 @@ from racon.sim.humanoid import FEET, forward_kinematics, layout, load_model
 
 CONTROL_HZ = 30
 BODIES = (
-    "pelvis", "torso", "head", "right_upper_arm", "right_lower_arm", "right_hand", "left_upper_arm",
-    "left_lower_arm", "left_hand", "right_thigh", "right_shin", "right_foot", "left_thigh", "left_shin",
-    "left_foot",
+    "pelvis", "torso", "head", "right_upper_arm", "right_lower_arm", "right_hand",
+    "left_upper_arm", "left_lower_arm", "left_hand", "right_thigh", "right_shin", "right_foot",
+    "left_thigh", "left_shin", "left_foot",
 )  # fmt: skip
 
 
@@ -28,7 +28,12 @@ def test_structure_matches_deepmimic_humanoid():
     assert lay.total_mass == pytest.approx(45.0)
     spherical = [g.body for g in lay.groups if len(g.dofs) == 3]
     hinges = [g.body for g in lay.groups if len(g.dofs) == 1]
-    assert len(spherical) == 8 and sorted(hinges) == ["left_lower_arm", "left_shin", "right_lower_arm", "right_shin"]
+    assert len(spherical) == 8 and sorted(hinges) == [
+        "left_lower_arm",
+        "left_shin",
+        "right_lower_arm",
+        "right_shin",
+    ]
     assert np.all(lay.lower < lay.upper)
     # Every actuator is a PD servo on its own hinge with a torque limit.
     assert np.all(model.actuator_forcelimited) and np.all(model.actuator_forcerange[:, 1] > 0)
@@ -70,7 +75,9 @@ def _statically_standing_frame():
         margin = _support_margin(model, data)
         if margin > best_margin:
             best, best_margin = q, margin
-    assert best is not None and best_margin > 0.03, "no statically stable standing frame in locomotion"
+    assert best is not None and best_margin > 0.03, (
+        "no statically stable standing frame in locomotion"
+    )
     return best
 
 
@@ -113,7 +120,9 @@ def test_random_actions_for_ten_seconds_stay_finite():
 
 def test_forward_kinematics_of_mocap_puts_feet_on_the_floor():
     db = registry.load("locomotion")
-    walk = [i for i, m in enumerate(db.manifest["motions"]) if m["name"].startswith("cmu_02_01")][0]
+    walk = next(
+        i for i, m in enumerate(db.manifest["motions"]) if m["name"].startswith("cmu_02_01")
+    )
     start, length = db.motion_start[walk], db.motion_length[walk]
     kin = forward_kinematics(db.qpos[start : start + length].astype(np.float64))
     feet = kin.lowest_point[:, layout().body_indices(FEET)]

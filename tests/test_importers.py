@@ -38,7 +38,9 @@ def _check_plausible(pose, max_foot_error_m: float | None = 0.03):
             assert np.median(np.abs(feet)) < max_foot_error_m, f"{m.name}: feet off the floor"
         angles = m.joint_angles.astype(np.float64)
         assert np.all(angles >= lay.lower - 1e-5) and np.all(angles <= lay.upper + 1e-5)
-        assert m.provenance["clamped_fraction"] < 0.02, f"{m.name}: retargeting leaned on the limits"
+        assert m.provenance["clamped_fraction"] < 0.02, (
+            f"{m.name}: retargeting leaned on the limits"
+        )
         a, b = m.provenance["source_frames"]
         source = windowed_speed(pose.times[a:b], pose.root_pos[a:b, :2])
         ours = windowed_speed(np.arange(m.num_frames) / m.fps, m.root_pos[:, :2].astype(np.float64))
@@ -73,8 +75,12 @@ def test_cmu_bvh_walk_and_start_stop(mocap):
 
 
 def test_bandai_walk_and_run(bandai_member):
-    walk = _check_plausible(load_bvh_motion(bandai_member("dataset-2/dataset-2_walk_normal_001.bvh")))
-    run = _check_plausible(load_bvh_motion(bandai_member("dataset-2/dataset-2_run_normal_001.bvh")), None)
+    walk = _check_plausible(
+        load_bvh_motion(bandai_member("dataset-2/dataset-2_walk_normal_001.bvh"))
+    )
+    run = _check_plausible(
+        load_bvh_motion(bandai_member("dataset-2/dataset-2_run_normal_001.bvh")), None
+    )
     assert 0.9 < walk[0].horizontal_speed() < 1.5
     assert run[0].horizontal_speed() > 2.5
 
@@ -86,8 +92,11 @@ def test_amass_samples(mocap):
         m = motions[0]
         assert pose.notes["gender"] in ("male", "female")
         a, b = m.provenance["source_frames"]
-        assert windowed_speed(np.arange(m.num_frames) / m.fps, m.root_pos[:, :2].astype(float)) == pytest.approx(
-            windowed_speed(pose.times[a:b], pose.root_pos[a:b, :2]), rel=0.05, abs=0.01)
+        assert windowed_speed(
+            np.arange(m.num_frames) / m.fps, m.root_pos[:, :2].astype(float)
+        ) == pytest.approx(
+            windowed_speed(pose.times[a:b], pose.root_pos[a:b, :2]), rel=0.05, abs=0.01
+        )
         # Upright: the head above the pelvis in every frame.
         assert np.all(m.body_pos[:, 2, 2] > m.body_pos[:, 0, 2])
 
@@ -110,10 +119,14 @@ def test_truncated_bvh_names_file_and_problem(mocap, tmp_path):
 
 
 def test_bvh_with_a_joint_the_mapping_does_not_know(mocap, tmp_path):
-    text = (mocap / "cmu_bvh" / "02_02.bvh").read_text().replace("JOINT LeftToeBase", "JOINT LeftToeTip", 1)
+    text = (
+        (mocap / "cmu_bvh" / "02_02.bvh")
+        .read_text()
+        .replace("JOINT LeftToeBase", "JOINT LeftToeTip", 1)
+    )
     bad = tmp_path / "renamed.bvh"
     bad.write_text(text)
-    with pytest.raises(MotionFormatError, match="LeftToeTip.*cmu31"):
+    with pytest.raises(MotionFormatError, match=r"LeftToeTip.*cmu31"):
         load_bvh_motion(bad, skeleton="cmu31")
     with pytest.raises(MotionFormatError, match="no skeleton mapping fits"):
         load_bvh_motion(bad)
@@ -121,8 +134,13 @@ def test_bvh_with_a_joint_the_mapping_does_not_know(mocap, tmp_path):
 
 def test_npz_with_pickled_objects_is_refused(tmp_path):
     bad = tmp_path / "pickled.npz"
-    np.savez(bad, poses=np.zeros((4, 156)), trans=np.zeros((4, 3)), mocap_framerate=np.array(30.0),
-             gender=np.array([{"evil": "object"}], dtype=object))
+    np.savez(
+        bad,
+        poses=np.zeros((4, 156)),
+        trans=np.zeros((4, 3)),
+        mocap_framerate=np.array(30.0),
+        gender=np.array([{"evil": "object"}], dtype=object),
+    )
     with pytest.raises(MotionFormatError, match="pickled objects"):
         load_amass(bad)
 
@@ -132,28 +150,33 @@ def test_npz_with_nan_values(tmp_path):
     poses[4, 7] = np.nan
     bad = tmp_path / "nan.npz"
     np.savez(bad, poses=poses, trans=np.zeros((10, 3)), mocap_framerate=np.array(30.0))
-    with pytest.raises(MotionFormatError, match="NaN.*frame 4"):
+    with pytest.raises(MotionFormatError, match=r"NaN.*frame 4"):
         load_amass(bad)
 
 
 def test_not_an_npz(tmp_path):
     bad = tmp_path / "junk.npz"
     bad.write_bytes(b"this is not a zip file")
-    with pytest.raises(MotionFormatError, match="junk.npz"):
+    with pytest.raises(MotionFormatError, match=r"junk\.npz"):
         load_amass(bad)
 
 
 def test_deepmimic_with_wrong_row_width(tmp_path):
     bad = tmp_path / "short.txt"
     bad.write_text('{"Loop": "wrap", "Frames": [[0.033, 0, 0.9, 0, 1, 0, 0, 0]]}')
-    with pytest.raises(MotionFormatError, match="expected \\(T, 44\\)"):
+    with pytest.raises(MotionFormatError, match=r"expected \(T, 44\)"):
         load_deepmimic(bad)
 
 
 def test_cmu_amp_with_other_bodies(tmp_path):
     buf = io.BytesIO()
-    np.savez(buf, rotation=np.zeros((5, 3, 4)), root_translation=np.zeros((5, 3)), fps=np.array(60.0),
-             node_names=np.array(["a", "b", "c"]))
+    np.savez(
+        buf,
+        rotation=np.zeros((5, 3, 4)),
+        root_translation=np.zeros((5, 3)),
+        fps=np.array(60.0),
+        node_names=np.array(["a", "b", "c"]),
+    )
     bad = tmp_path / "other.npz"
     bad.write_bytes(buf.getvalue())
     with pytest.raises(MotionFormatError, match="node names"):

@@ -70,7 +70,7 @@ def test_slerp_hits_endpoints_and_midpoint():
 
 def test_feature_layout_asserts_its_width():
     assert LOCOMOTION_V1.width == 24
-    with pytest.raises(ValueError, match="locomotion-v1.*width 24"):
+    with pytest.raises(ValueError, match=r"locomotion-v1.*width 24"):
         LOCOMOTION_V1.check(np.zeros((3, 23)))
 
 
@@ -85,7 +85,9 @@ def test_keys_of_a_synthetic_left_turn():
     qpos[:, 2] = 0.9
     qpos[:, 3:7] = quat.from_yaw(yaw)
     motion = motion_from_qpos("turn", qpos, fps, {})
-    key = clip_keys(qpos, motion.qvel.astype(float), motion.body_pos.astype(float), np.array([0]), frames, fps)[0]
+    key = clip_keys(
+        qpos, motion.qvel.astype(float), motion.body_pos.astype(float), np.array([0]), frames, fps
+    )[0]
     sl = LOCOMOTION_V1.slices()
     assert key[sl["root_vel_first"]][0] == pytest.approx(1.0, abs=0.05)
     assert abs(key[sl["root_vel_first"]][1]) < 0.05

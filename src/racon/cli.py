@@ -18,8 +18,10 @@ from racon.database.clipdb import DatabaseError
 from racon.database.summary import summarize
 from racon.motion.errors import MotionFormatError
 
-app = typer.Typer(help="RACon motion service: retrieval-augmented physics character control.",
-                  no_args_is_help=True)
+app = typer.Typer(
+    help="RACon motion service: retrieval-augmented physics character control.",
+    no_args_is_help=True,
+)
 db_app = typer.Typer(help="Clip databases: build, list, inspect.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 console = Console(stderr=True)
@@ -28,8 +30,14 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "databases"
 
 
 def _progress(items: Iterable, total: int, label: str):
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=False) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
         task = bar.add_task(label, total=total)
         for item in items:
             yield item
@@ -43,20 +51,29 @@ def _fail(message: str) -> typer.Exit:
 
 @db_app.command("build")
 def db_build(
-    inputs: Annotated[list[Path] | None, typer.Argument(help="a config (.yaml) or motion files")] = None,
+    inputs: Annotated[
+        list[Path] | None, typer.Argument(help="a config (.yaml) or motion files")
+    ] = None,
     name: Annotated[str | None, typer.Option(help="database name (for motion files)")] = None,
-    fmt: Annotated[str | None, typer.Option("--format", help="deepmimic, cmu_amp, bvh, amass")] = None,
+    fmt: Annotated[
+        str | None, typer.Option("--format", help="deepmimic, cmu_amp, bvh, amass")
+    ] = None,
     skeleton: Annotated[str | None, typer.Option(help="BVH skeleton mapping name or file")] = None,
     licence: Annotated[str, typer.Option(help="licence key recorded in the manifest")] = "user",
     stride: Annotated[int, typer.Option(min=1, help="frames between clip starts")] = 5,
     mirror: Annotated[bool, typer.Option(help="add mirrored copies")] = True,
     out: Annotated[Path | None, typer.Option(help="folder to write databases into")] = None,
-    defaults: Annotated[bool, typer.Option("--defaults", help="build every config in configs/databases")] = False,
+    defaults: Annotated[
+        bool, typer.Option("--defaults", help="build every config in configs/databases")
+    ] = False,
 ) -> None:
     """Build databases from configs or from motion files."""
     configs = []
     if defaults:
-        configs += [(load_config(p), str(p.relative_to(CONFIG_DIR.parents[1]))) for p in sorted(CONFIG_DIR.glob("*.yaml"))]
+        configs += [
+            (load_config(p), str(p.relative_to(CONFIG_DIR.parents[1])))
+            for p in sorted(CONFIG_DIR.glob("*.yaml"))
+        ]
     files = [p for p in inputs or [] if p.suffix not in (".yaml", ".yml")]
     configs += [(load_config(p), str(p)) for p in inputs or [] if p.suffix in (".yaml", ".yml")]
     if files:
@@ -65,7 +82,9 @@ def db_build(
         missing = [str(f) for f in files if not f.exists()]
         if missing:
             raise _fail(f"no such file: {', '.join(missing)}")
-        configs.append((config_from_files(name, files, fmt, skeleton, licence, stride, mirror), None))
+        configs.append(
+            (config_from_files(name, files, fmt, skeleton, licence, stride, mirror), None)
+        )
     if not configs:
         raise _fail("give a config, motion files, or --defaults")
     for config, path in configs:
@@ -78,10 +97,14 @@ def db_build(
             raise _fail(f"{config.name}: {exc}") from exc
         except (MotionFormatError, DatabaseError) as exc:
             raise _fail(str(exc)) from exc
-        target_dir = out or (registry.cache_dir() / "databases" if _is_restricted(db) else registry.default_dir())
+        target_dir = out or (
+            registry.cache_dir() / "databases" if _is_restricted(db) else registry.default_dir()
+        )
         folder = db.save(target_dir / config.name)
-        console.print(f"[green]built[/green] {config.name}: {db.num_clips} clips, "
-                      f"{db.manifest['duration_s']} s -> {folder}")
+        console.print(
+            f"[green]built[/green] {config.name}: {db.num_clips} clips, "
+            f"{db.manifest['duration_s']} s -> {folder}"
+        )
 
 
 def _is_restricted(db) -> bool:
@@ -99,9 +122,14 @@ def db_list() -> None:
         except DatabaseError as exc:
             table.add_row(folder.name, "-", "-", "-", "-", f"unreadable: {exc}")
             continue
-        table.add_row(s["name"], str(s["clips"]), f"{s['duration_s']:.0f}",
-                      f"{s['speed_mps']['min']:.1f}-{s['speed_mps']['max']:.1f}",
-                      ", ".join(s["licences"]), str(folder))
+        table.add_row(
+            s["name"],
+            str(s["clips"]),
+            f"{s['duration_s']:.0f}",
+            f"{s['speed_mps']['min']:.1f}-{s['speed_mps']['max']:.1f}",
+            ", ".join(s["licences"]),
+            str(folder),
+        )
     Console().print(table)
 
 
@@ -120,14 +148,22 @@ def db_inspect(
         return
     out = Console()
     out.print(f"[bold]{s['name']}[/bold]: {s['description']}")
-    out.print(f"{s['clips']} clips of {s['clip_frames']} frames (stride {s['stride']}) from "
-              f"{s['motions']} motions, {s['duration_s']:.0f} s at {s['fps']:.0f} fps; "
-              f"layout {s['feature_layout']} ({s['feature_width']} wide)")
-    out.print(f"licences: {', '.join(s['licences'])}; derived: {', '.join(s['derived_by_project']) or 'none'}")
-    for label, key, unit in (("speed", "speed_mps", "m/s"), ("turn per clip", "turn_deg_per_clip", "deg")):
+    out.print(
+        f"{s['clips']} clips of {s['clip_frames']} frames (stride {s['stride']}) from "
+        f"{s['motions']} motions, {s['duration_s']:.0f} s at {s['fps']:.0f} fps; "
+        f"layout {s['feature_layout']} ({s['feature_width']} wide)"
+    )
+    derived = ", ".join(s["derived_by_project"]) or "none"
+    out.print(f"licences: {', '.join(s['licences'])}; derived: {derived}")
+    for label, key, unit in (
+        ("speed", "speed_mps", "m/s"),
+        ("turn per clip", "turn_deg_per_clip", "deg"),
+    ):
         table = Table(f"{label} ({unit})", "clips", "")
         hist = s[key]["histogram"]
         top = max(h["clips"] for h in hist) or 1
         for h in hist:
-            table.add_row(f"{h['from']:g} .. {h['to']:g}", str(h["clips"]), "#" * round(30 * h["clips"] / top))
+            table.add_row(
+                f"{h['from']:g} .. {h['to']:g}", str(h["clips"]), "#" * round(30 * h["clips"] / top)
+            )
         out.print(table)

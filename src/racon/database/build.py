@@ -103,8 +103,14 @@ def build_database(
     for spec, path in track(jobs, len(jobs), f"importing {config.name}"):
         imported = import_file(path, spec, config.fps)
         motions.extend(imported)
-        sources.append({"file": _portable(path, spec), "format": spec.format or guess_format(path),
-                        "licence": spec.licence, "motions": len(imported)})
+        sources.append(
+            {
+                "file": _portable(path, spec),
+                "format": spec.format or guess_format(path),
+                "licence": spec.licence,
+                "motions": len(imported),
+            }
+        )
     if config.mirror:
         motions += [mirror_motion(m) for m in track(list(motions), len(motions), "mirroring")]
     return assemble(config, motions, sources, config_path)
@@ -134,8 +140,16 @@ def assemble(
     clip_start, clip_motion, keys = [], [], []
     for i, m in enumerate(usable):
         local = np.arange(0, m.num_frames - config.clip_frames + 1, config.stride)
-        keys.append(clip_keys(m.qpos.astype(np.float64), m.qvel.astype(np.float64),
-                              m.body_pos.astype(np.float64), local, config.clip_frames, config.fps))
+        keys.append(
+            clip_keys(
+                m.qpos.astype(np.float64),
+                m.qvel.astype(np.float64),
+                m.body_pos.astype(np.float64),
+                local,
+                config.clip_frames,
+                config.fps,
+            )
+        )
         clip_start.append(local + starts[i])
         clip_motion.append(np.full(local.size, i))
     key_arr = np.concatenate(keys).astype(np.float32)
@@ -181,9 +195,19 @@ def assemble(
 
 
 def config_from_files(
-    name: str, files: list[Path], fmt: str | None, skeleton: str | None, licence: str, stride: int, mirror: bool
+    name: str,
+    files: list[Path],
+    fmt: str | None,
+    skeleton: str | None,
+    licence: str,
+    stride: int,
+    mirror: bool,
 ) -> BuildConfig:
     """A one-source config for ``racon db build FILE... --name NAME``."""
-    specs = [SourceSpec(root=str(f.parent), include=[f.name], format=fmt, skeleton=skeleton, licence=licence)
-             for f in files]
+    specs = [
+        SourceSpec(
+            root=str(f.parent), include=[f.name], format=fmt, skeleton=skeleton, licence=licence
+        )
+        for f in files
+    ]
     return BuildConfig(name=name, stride=stride, mirror=mirror, sources=specs)

@@ -27,7 +27,16 @@ FORMAT = "racon-clipdb"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 ARRAYS = "arrays.npz"
-ARRAY_NAMES = ("qpos", "motion_start", "motion_length", "clip_start", "clip_motion", "keys", "key_mean", "key_std")
+ARRAY_NAMES = (
+    "qpos",
+    "motion_start",
+    "motion_length",
+    "clip_start",
+    "clip_motion",
+    "keys",
+    "key_mean",
+    "key_std",
+)
 
 
 class DatabaseError(ValueError):
@@ -82,8 +91,11 @@ class ClipDatabase:
                 sl = slice(start, start + length)
                 qvel[sl] = qvel_from_qpos(qpos[sl], self.fps)
             kin = forward_kinematics(qpos)
-            self._derived.update(qvel=qvel.astype(np.float32), body_pos=kin.body_pos.astype(np.float32),
-                                 body_quat=kin.body_quat.astype(np.float32))
+            self._derived.update(
+                qvel=qvel.astype(np.float32),
+                body_pos=kin.body_pos.astype(np.float32),
+                body_quat=kin.body_quat.astype(np.float32),
+            )
         return self._derived
 
     @property

@@ -48,7 +48,10 @@ class FeatureLayout:
         return {
             "name": self.name,
             "width": self.width,
-            "features": [{"name": f.name, "width": f.width, "description": f.description} for f in self.features],
+            "features": [
+                {"name": f.name, "width": f.width, "description": f.description}
+                for f in self.features
+            ],
         }
 
     def check(self, array: np.ndarray) -> np.ndarray:
@@ -68,10 +71,14 @@ LOCOMOTION_V1 = FeatureLayout(
         Feature("heading_change", 1, "heading at the last frame minus the first, rad"),
         Feature("root_height", 1, "root height at the first frame, m"),
         Feature("root_up", 3, "the pelvis' up axis at the first frame"),
-        Feature("end_effectors", 3 * len(END_EFFECTORS), "head, hands, feet relative to the root, m"),
+        Feature(
+            "end_effectors", 3 * len(END_EFFECTORS), "head, hands, feet relative to the root, m"
+        ),
     ),
 )
-assert LOCOMOTION_V1.width == 24, "the locomotion-v1 layout is 24 wide; changing it needs a new name"
+assert LOCOMOTION_V1.width == 24, (
+    "the locomotion-v1 layout is 24 wide; changing it needs a new name"
+)
 
 LAYOUTS = {LOCOMOTION_V1.name: LOCOMOTION_V1}
 
@@ -100,7 +107,12 @@ def state_features(
 
 
 def clip_keys(
-    qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray, starts: np.ndarray, clip_frames: int, fps: float
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    body_pos: np.ndarray,
+    starts: np.ndarray,
+    clip_frames: int,
+    fps: float,
 ) -> np.ndarray:
     """Keys (N, 24) of the clips starting at frame indices ``starts`` of one frame array."""
     first = starts

@@ -21,8 +21,10 @@ def clip_turns_deg(db: ClipDatabase) -> np.ndarray:
 
 def _histogram(values: np.ndarray, bins: tuple[float, ...]) -> list[dict]:
     counts, edges = np.histogram(np.clip(values, bins[0], bins[-1]), bins=bins)
-    return [{"from": float(a), "to": float(b), "clips": int(c)}
-            for a, b, c in zip(edges[:-1], edges[1:], counts, strict=True)]
+    return [
+        {"from": float(a), "to": float(b), "clips": int(c)}
+        for a, b, c in zip(edges[:-1], edges[1:], counts, strict=True)
+    ]
 
 
 def summarize(db: ClipDatabase) -> dict:
@@ -43,11 +45,19 @@ def summarize(db: ClipDatabase) -> dict:
         "fps": db.fps,
         "feature_layout": db.layout.name,
         "feature_width": db.layout.width,
-        "speed_mps": {"min": float(speeds.min()), "median": float(np.median(speeds)),
-                      "max": float(speeds.max()), "histogram": _histogram(speeds, SPEED_BINS)},
-        "turn_deg_per_clip": {"min": float(turns.min()), "max": float(turns.max()),
-                              "left_clips": int((turns > 15).sum()), "right_clips": int((turns < -15).sum()),
-                              "histogram": _histogram(turns, TURN_BINS_DEG)},
+        "speed_mps": {
+            "min": float(speeds.min()),
+            "median": float(np.median(speeds)),
+            "max": float(speeds.max()),
+            "histogram": _histogram(speeds, SPEED_BINS),
+        },
+        "turn_deg_per_clip": {
+            "min": float(turns.min()),
+            "max": float(turns.max()),
+            "left_clips": int((turns > 15).sum()),
+            "right_clips": int((turns < -15).sum()),
+            "histogram": _histogram(turns, TURN_BINS_DEG),
+        },
         "licences": sorted(m.get("licences", {})),
         "derived_by_project": m.get("derived_by_project", []),
         "sources": len(m.get("sources", [])),

@@ -28,7 +28,7 @@ class Angles:
 
 
 def _sequence(axes: np.ndarray) -> str:
-    return "".join(AXIS_LETTERS[tuple(int(round(c)) for c in a)] for a in axes)
+    return "".join(AXIS_LETTERS[tuple(round(c) for c in a)] for a in axes)
 
 
 def _wrap_near_range(angles: np.ndarray, lower: float, upper: float) -> np.ndarray:

@@ -12,6 +12,8 @@ The same steps for every source, so every database is built alike:
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from racon.motion import quat
@@ -46,7 +48,7 @@ def glitch_free_segments(pose: PoseSequence) -> list[tuple[int, int]]:
     speed = np.linalg.norm(np.diff(pose.root_pos, axis=0), axis=1) / dt
     bad = np.flatnonzero((turn > MAX_BODY_TURN_RAD_S) | (speed > MAX_ROOT_SPEED_M_S))
     cuts = [0, *(bad + 1).tolist(), pose.num_frames]
-    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    return [(a, b) for a, b in itertools.pairwise(cuts) if b > a]
 
 
 def pose_to_motions(
@@ -68,7 +70,7 @@ def pose_to_motions(
 
 def floor_height(lowest: np.ndarray, fps: float) -> np.ndarray:
     """Per-frame floor height (T,) fitted to the frames where the body touches the floor."""
-    half = max(1, int(round(0.5 * CONTACT_WINDOW_S * fps)))
+    half = max(1, round(0.5 * CONTACT_WINDOW_S * fps))
     padded = np.pad(lowest, half, mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
     contact = lowest <= windows.min(axis=1) + CONTACT_BAND_M
@@ -91,7 +93,7 @@ def flatten_feet(qpos: np.ndarray, body_quat: np.ndarray, lowest: np.ndarray) ->
         foot = group.body_index
         weight = np.clip((FLAT_NONE_M - lowest[:, foot]) / (FLAT_NONE_M - FLAT_FULL_M), 0.0, 1.0)
         world = body_quat[:, foot]
-        sole_up = quat.rotate(world, np.broadcast_to(up, world.shape[:-1] + (3,)))
+        sole_up = quat.rotate(world, np.broadcast_to(up, (*world.shape[:-1], 3)))
         axis = np.cross(sole_up, up)
         angle = np.arctan2(np.linalg.norm(axis, axis=1), sole_up @ up) * weight
         norm = np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)

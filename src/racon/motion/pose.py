@@ -34,7 +34,9 @@ class PoseSequence:
         for label, arr in (("times", t), ("root", self.root_pos), ("rotation", self.local_quats)):
             if not np.all(np.isfinite(arr)):
                 first = int(np.argmax(~np.isfinite(arr).reshape(t.size, -1).all(axis=1)))
-                raise MotionFormatError(self.source, f"NaN or infinite {label} value at frame {first}")
+                raise MotionFormatError(
+                    self.source, f"NaN or infinite {label} value at frame {first}"
+                )
         if np.any(np.diff(t) <= 0):
             raise MotionFormatError(self.source, "frame times are not increasing")
         norms = np.linalg.norm(self.local_quats, axis=-1)
@@ -65,7 +67,7 @@ class PoseSequence:
         root = self.root_pos[idx] + alpha[:, None] * (self.root_pos[idx + 1] - self.root_pos[idx])
         q0 = self.local_quats[idx]
         q1 = self.local_quats[idx + 1]
-        rots = quat.slerp(q0, q1, np.broadcast_to(alpha[:, None, None], q0.shape[:-1] + (1,)))
+        rots = quat.slerp(q0, q1, np.broadcast_to(alpha[:, None, None], (*q0.shape[:-1], 1)))
         return PoseSequence(
             name=self.name,
             source=self.source,

@@ -49,7 +49,9 @@ def plot_motions(motions: list[Motion], path: str | Path, poses_per_row: int = 6
                 colour = "tab:red" if child.startswith("right") else "tab:blue"
                 if not child.startswith(("right", "left")):
                     colour = "black"
-                ax.plot([pos[p, 0] + shift, pos[c, 0] + shift], [pos[p, 2], pos[c, 2]], color=colour)
+                ax.plot(
+                    [pos[p, 0] + shift, pos[c, 0] + shift], [pos[p, 2], pos[c, 2]], color=colour
+                )
             ax.text(shift + pos[0, 0], -0.12, f"{t / m.fps:.1f}s", ha="center", fontsize=7)
         ax.axhline(0.0, color="grey", lw=0.8)
         ax.set_aspect("equal")
@@ -68,7 +70,10 @@ def plot_motions(motions: list[Motion], path: str | Path, poses_per_row: int = 6
         fh.plot(t, feet[:, 1] * 100, color="tab:blue", label="left foot")
         fh.axhline(0.0, color="grey", lw=0.8)
         fh.set_ylabel("cm above floor", fontsize=8)
-        fh.set_title(f"median lowest-foot error {np.median(np.abs(feet.min(axis=1))) * 100:.1f} cm", fontsize=9)
+        fh.set_title(
+            f"median lowest-foot error {np.median(np.abs(feet.min(axis=1))) * 100:.1f} cm",
+            fontsize=9,
+        )
         if r == 0:
             fh.legend(fontsize=7)
     fig.tight_layout()

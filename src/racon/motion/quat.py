@@ -48,7 +48,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def yaw(q: np.ndarray) -> np.ndarray:
     """Heading angle about +Z of the body's +X axis, for wxyz quaternions (...,4)."""
-    fwd = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), q.shape[:-1] + (3,)))
+    fwd = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), (*q.shape[:-1], 3)))
     return np.arctan2(fwd[..., 1], fwd[..., 0])
 
 

@@ -121,8 +121,11 @@ def load_mapping(name_or_path: str | Path) -> SkeletonMapping:
     try:
         doc = tomllib.loads(path.read_text())
         bodies = {
-            b: BoneSpec(joint=s["joint"], toward=_direction_spec(s["toward"]),
-                        secondary=_direction_spec(s.get("secondary")))
+            b: BoneSpec(
+                joint=s["joint"],
+                toward=_direction_spec(s["toward"]),
+                secondary=_direction_spec(s.get("secondary")),
+            )
             for b, s in doc["bodies"].items()
         }
         rest = doc.get("rest_positions")
@@ -148,7 +151,9 @@ def load_mapping(name_or_path: str | Path) -> SkeletonMapping:
 
 
 def available_mappings() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in MAPPINGS_DIR.iterdir() if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml") for p in MAPPINGS_DIR.iterdir() if p.name.endswith(".toml")
+    )
 
 
 def _is_joint_name(spec: Direction | None) -> bool:
@@ -180,7 +185,9 @@ def _frame(primary: np.ndarray, second: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2, np.cross(e1, e2)], axis=1)
 
 
-def rest_corrections(mapping: SkeletonMapping, rest_pos: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def rest_corrections(
+    mapping: SkeletonMapping, rest_pos: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     """F_source · F_humanoidᵀ for each mapped body, from the source's rest joint positions."""
     out = {}
     for body, spec in mapping.bodies.items():
@@ -191,10 +198,18 @@ def rest_corrections(mapping: SkeletonMapping, rest_pos: dict[str, np.ndarray]) 
         if abs(ours @ HUMANOID_FORWARD) > 0.7:
             # Feet: the sole's up direction is what must match (a foot flat on the floor
             # stays flat); the toe direction only fixes the heading about it.
-            up = mapping.rest_up if spec.secondary is None else _direction(spec.secondary, spec.joint, rest_pos)
+            up = (
+                mapping.rest_up
+                if spec.secondary is None
+                else _direction(spec.secondary, spec.joint, rest_pos)
+            )
             f_src, f_hum = _frame(up, bone), _frame(HUMANOID_UP, ours)
         else:
-            second = mapping.rest_forward if spec.secondary is None else _direction(spec.secondary, spec.joint, rest_pos)
+            second = (
+                mapping.rest_forward
+                if spec.secondary is None
+                else _direction(spec.secondary, spec.joint, rest_pos)
+            )
             f_src, f_hum = _frame(bone, second), _frame(ours, HUMANOID_FORWARD)
         out[body] = f_src @ f_hum.T
     return out

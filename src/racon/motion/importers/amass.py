@@ -24,7 +24,9 @@ def load_amass(path: str | Path, name: str | None = None) -> PoseSequence:
     if poses.ndim != 2 or poses.shape[1] < 3 * BODY_JOINTS:
         raise MotionFormatError(path, f"poses has shape {poses.shape}, expected (T, 156)")
     if trans.shape != (poses.shape[0], 3):
-        raise MotionFormatError(path, f"trans has shape {trans.shape}, expected ({poses.shape[0]}, 3)")
+        raise MotionFormatError(
+            path, f"trans has shape {trans.shape}, expected ({poses.shape[0]}, 3)"
+        )
     if not np.isfinite(fps) or fps <= 0:
         raise MotionFormatError(path, f"invalid mocap_framerate {fps}")
     for label, arr in (("poses", poses), ("trans", trans)):

@@ -53,7 +53,9 @@ def load_deepmimic(path: str | Path, name: str | None = None) -> PoseSequence:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise MotionFormatError(path, f"not a DeepMimic motion file ({exc})") from exc
     if frames.ndim != 2 or frames.shape[1] != ROW_WIDTH:
-        raise MotionFormatError(path, f"frames have shape {frames.shape}, expected (T, {ROW_WIDTH})")
+        raise MotionFormatError(
+            path, f"frames have shape {frames.shape}, expected (T, {ROW_WIDTH})"
+        )
     if not np.all(np.isfinite(frames)):
         raise MotionFormatError(path, "NaN or infinite values in Frames")
     lay = layout()

@@ -1,0 +1,131 @@
+"""Clip databases: the committed defaults, building, storage and the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from racon.cli import app
+from racon.database import registry
+from racon.database.build import BuildConfig, SourceSpec, build_database
+from racon.database.clipdb import ClipDatabase, DatabaseError
+from racon.database.features import LOCOMOTION_V1
+
+runner = CliRunner()
+
+
+def _inspect(name: str) -> dict:
+    result = runner.invoke(app, ["db", "inspect", name, "--json"])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_default_locomotion_spans_speeds_and_both_turn_directions():
+    s = _inspect("locomotion")
+    assert s["speed_mps"]["min"] < 0.1 and s["speed_mps"]["max"] > 4.0
+    assert (
+        s["turn_deg_per_clip"]["left_clips"] > 100 and s["turn_deg_per_clip"]["right_clips"] > 100
+    )
+    assert s["feature_layout"] == LOCOMOTION_V1.name and s["feature_width"] == 24
+    assert set(s["licences"]) == {"cmu", "deepmimic"}
+
+
+@pytest.mark.parametrize("name", ["cartwheel", "zombie"])
+def test_default_cartwheel_and_zombie_exist(name):
+    s = _inspect(name)
+    assert s["clips"] > 100 and s["clip_frames"] == 15
+    assert "left/right mirrored copies" in s["derived_by_project"]
+
+
+def test_database_round_trips_and_keys_match_recomputed_frames(tmp_path):
+    db = registry.load("zombie")
+    copy = db.save(tmp_path / "zombie")
+    again = ClipDatabase.load(copy)
+    np.testing.assert_array_equal(again.keys, db.keys)
+    assert again.manifest == db.manifest
+    # Velocities and body poses are derived on load; the stored keys must agree with them.
+    from racon.database.features import clip_keys
+
+    first = np.flatnonzero(again.clip_motion == 0)
+    start, length = again.motion_start[0], again.motion_length[0]
+    sl = slice(start, start + length)
+    keys = clip_keys(
+        again.qpos[sl].astype(float),
+        again.qvel[sl].astype(float),
+        again.body_pos[sl].astype(float),
+        again.clip_start[first] - start,
+        again.clip_frames,
+        again.fps,
+    )
+    np.testing.assert_allclose(keys, again.keys[first], atol=2e-3)
+
+
+def test_manifest_records_sources_and_licences():
+    m = registry.load("locomotion").manifest
+    assert m["format"] == "racon-clipdb" and m["format_version"] == 1
+    assert "mocap.cs.cmu.edu" in m["licences"]["cmu"]["acknowledgement"]
+    assert all(not s["file"].startswith("/") for s in m["sources"]), "paths must be portable"
+    assert m["num_clips"] == len(registry.load("locomotion").keys)
+
+
+def test_other_format_version_is_refused(tmp_path):
+    folder = registry.load("cartwheel").save(tmp_path / "cartwheel")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["format_version"] = 99
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatabaseError, match="format version 99"):
+        ClipDatabase.load(folder)
+
+
+@pytest.mark.shared_data
+def test_unseen_cmu_bvh_becomes_a_database_in_one_command(mocap, tmp_path):
+    """137_23 (a stylised walk) is used by no default database and no other test."""
+    result = runner.invoke(
+        app,
+        [
+            "db",
+            "build",
+            str(mocap / "cmu_bvh" / "137_23.bvh"),
+            "--name",
+            "stylised",
+            "--licence",
+            "cmu",
+            "--out",
+            str(tmp_path),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    db = ClipDatabase.load(tmp_path / "stylised")
+    assert db.num_clips > 50
+    assert db.manifest["motions"][0]["provenance"]["skeleton"] == "cmu31"
+
+
+@pytest.mark.shared_data
+def test_bad_file_fails_the_build_and_writes_nothing(mocap, tmp_path):
+    good = tmp_path / "in" / "good.bvh"
+    good.parent.mkdir()
+    shutil.copy(mocap / "cmu_bvh" / "02_02.bvh", good)
+    bad = tmp_path / "in" / "bad.bvh"
+    bad.write_text(good.read_text()[:5000])
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app, ["db", "build", str(good), str(bad), "--name", "mixed", "--out", str(out)]
+    )
+    assert result.exit_code == 2
+    assert "bad.bvh" in result.output
+    assert not (out / "mixed").exists()
+
+
+def test_missing_pattern_is_a_clear_error(tmp_path):
+    config = BuildConfig(name="empty", sources=[SourceSpec(root=str(tmp_path), include=["*.bvh"])])
+    with pytest.raises(DatabaseError, match="matches no file"):
+        build_database(config)
+
+
+def test_unknown_database_name():
+    result = runner.invoke(app, ["db", "inspect", "no-such-db"])
+    assert result.exit_code == 2 and "no database named 'no-such-db'" in result.output
