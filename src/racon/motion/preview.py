@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from racon.motion.motion import Motion
-from racon.sim.humanoid import FEET, layout, load_model
+from racon.sim.humanoid import FEET, forward_kinematics, layout, load_model
 
 # Bones drawn as lines between body origins (the hands and the head's top are body origins too).
 _SEGMENT_CHILDREN = (
@@ -19,8 +19,6 @@ _SEGMENT_CHILDREN = (
 
 def foot_heights(motion: Motion) -> np.ndarray:
     """(T, 2) height of the lowest point of each foot box over the floor, metres."""
-    from racon.sim.humanoid import forward_kinematics
-
     kin = forward_kinematics(motion.qpos.astype(np.float64), load_model())
     return kin.lowest_point[:, layout().body_indices(FEET)]
 
