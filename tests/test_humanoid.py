@@ -5,10 +5,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from scipy.spatial import ConvexHull
 
 from racon.database import registry
 from racon.database.summary import clip_speeds
+from racon.sim.balance import support_margin
 from racon.sim.humanoid import FEET, forward_kinematics, layout, load_model
 
 CONTROL_HZ = 30
@@ -40,25 +40,6 @@ def test_structure_matches_deepmimic_humanoid():
     assert np.all(model.dof_damping[6:] > 0)
 
 
-def _support_margin(model, data) -> float:
-    """Distance of the centre of mass inside the support polygon of the feet (negative: outside)."""
-    corners = []
-    for foot in FEET:
-        g = model.geom(foot).id
-        rot = data.geom_xmat[g].reshape(3, 3)
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                for sz in (-1, 1):
-                    p = data.geom_xpos[g] + rot @ (np.array([sx, sy, sz]) * model.geom_size[g])
-                    if p[2] < 0.01:
-                        corners.append(p[:2])
-    if len(corners) < 3:
-        return -1.0
-    hull = ConvexHull(np.array(corners))
-    com = data.subtree_com[1, :2]
-    return float(-np.max(hull.equations[:, :2] @ com + hull.equations[:, 2]))
-
-
 def _statically_standing_frame():
     """A mocap frame of someone standing still, both feet flat, the centre of mass well
     inside the feet. Not every standing frame qualifies: people balance actively, and a
@@ -72,7 +53,7 @@ def _statically_standing_frame():
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        margin = _support_margin(model, data)
+        margin = support_margin(model, data)
         if margin > best_margin:
             best, best_margin = q, margin
     assert best is not None and best_margin > 0.03, (
@@ -81,12 +62,6 @@ def _statically_standing_frame():
     return best
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known open problem: with fixed PD targets at DeepMimic's gains every standing mocap "
-    "frame tried so far topples forward within about 1.5 s (the zero pose stands); see "
-    "docs/humanoid.md. strict: this test reports when it starts passing.",
-)
 def test_holds_a_standing_pose_from_mocap_for_two_seconds():
     model = load_model()
     data = mujoco.MjData(model)

@@ -15,8 +15,11 @@
   Control: position actuators (PD) with stiffness kp as the actuator gain and the derivative
   term as joint damping, so that damping stays implicit (stable with implicitfast) and the
   torque limit (forcerange) clips only the spring term. Gains and torque limits follow the
-  DeepMimic humanoid's PD settings; see docs/humanoid.md for the table and the tests that
-  check standing stability.
+  DeepMimic humanoid's PD settings except at the ankles: DeepMimic's stable PD is implicit,
+  MuJoCo's servo stiffness is not. With DeepMimic's ankle gain a standing pose whose centre
+  of mass is 6 cm ahead of the ankles deflects the ankles until the weight reaches the toes
+  (deflection = m·g·d / (k − m·g·h)), and a stiffer servo on the light foot oscillates at
+  120 Hz unless the ankle carries more armature. docs/humanoid.md has the measurements.
 -->
 <mujoco model="racon_humanoid">
   <compiler angle="degree" autolimits="true"/>
@@ -54,8 +57,9 @@
       <position kp="500" forcerange="-150 150"/>
     </default>
     <default class="ankle">
-      <joint damping="40"/>
-      <position kp="400" forcerange="-90 90"/>
+      <!-- Twice DeepMimic's stiffness and 5x the armature: see the note above. -->
+      <joint damping="60" armature="0.1"/>
+      <position kp="800" forcerange="-150 150"/>
     </default>
   </default>
 
