@@ -68,7 +68,8 @@ def main() -> None:
         mujoco.mj_step(model, data)
     rate = steps / (time.perf_counter() - start)
     print(
-        f"mj_step of one humanoid: {rate:,.0f} steps/s ({rate / 4:,.0f} control steps/s at 4 substeps)"
+        f"mj_step of one humanoid: {rate:,.0f} steps/s "
+        f"({rate / 4:,.0f} control steps/s at 4 substeps)"
     )
     result = {
         "benchmark": "sim_standing",
