@@ -167,3 +167,39 @@ def db_inspect(
                 f"{h['from']:g} .. {h['to']:g}", str(h["clips"]), "#" * round(30 * h["clips"] / top)
             )
         out.print(table)
+
+
+@app.command("train")
+def train(
+    config: Annotated[Path | None, typer.Argument(help="training config (YAML)")] = None,
+    overrides: Annotated[list[str] | None, typer.Option("--set", help="key.sub=value overrides")] = None,
+    resume: Annotated[bool, typer.Option(help="continue from the run's last checkpoint")] = False,
+    run_dir: Annotated[Path | None, typer.Option(help="run folder (default: out_dir/name)")] = None,
+) -> None:
+    """Train both policies and the discriminator (PPO, end to end) in this process."""
+    from racon.rl.train import MetricsLog, Trainer, load_train_config
+
+    try:
+        cfg = load_train_config(config, overrides or [])
+    except (OSError, ValueError, TypeError) as exc:
+        raise _fail(f"bad training config: {exc}") from exc
+    trainer = Trainer(cfg, run_dir)
+    last = trainer.run_dir / "last.safetensors"
+    if resume and last.exists():
+        trainer.load(last)
+        console.print(f"resumed from {last} at iteration {trainer.iteration}")
+    log = MetricsLog(trainer.run_dir)
+    remaining = range(trainer.iteration, cfg.iterations)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TextColumn("{task.fields[info]}"), console=console) as bar:
+        task = bar.add_task(f"training {cfg.name}", total=cfg.iterations, completed=trainer.iteration, info="")
+        for _ in remaining:
+            stats = trainer.iterate()
+            log.write(trainer.iteration, trainer.samples, trainer.wall_s, stats)
+            info = (f"{stats['perf/samples_per_s']:.0f} samples/s  ep {stats['episode/length_s']:.1f}s  "
+                    f"goal {stats['reward/goal']:.2f}  disc {stats['disc_accuracy']:.2f}")
+            bar.update(task, advance=1, info=info)
+            if trainer.iteration % cfg.checkpoint_every == 0:
+                trainer.save()
+        trainer.save()
+    console.print(f"done: {trainer.samples} samples in {trainer.wall_s:.0f} s -> {trainer.run_dir}")

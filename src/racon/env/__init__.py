@@ -1,0 +1,1 @@
+"""The paper's two environments (retrieval and control) as one batched environment."""

@@ -1,0 +1,73 @@
+"""Gamepad-like goals: a direction and a speed, resampled during episodes.
+
+A goal holds for a random interval, then jumps to a new direction and speed; some jumps are
+sudden reversals or speed steps (the paper's Fig. 6). Episodes start with the goal the
+reference is already doing, so the first seconds are consistent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class GoalConfig:
+    interval_s: tuple[float, float] = (2.0, 6.0)
+    speed_mps: dict = field(default_factory=lambda: {"locomotion": (0.0, 4.0), "cartwheel": (0.0, 2.0)})
+    default_speed_mps: tuple[float, float] = (0.0, 2.0)  # databases not listed above
+    turn_rad: float = np.pi  # new directions within ± this of the current one
+    standing_prob: float = 0.1  # share of goals that ask to stand still
+
+
+class GoalSampler:
+    def __init__(self, config: GoalConfig, db_names: list[str], rng: np.random.Generator, n: int | None = None):
+        self.cfg = config
+        self.rng = rng
+        self.db_names = db_names
+        self.direction = np.zeros(0)
+        self.speed = np.zeros(0)
+        self.timer = np.zeros(0)
+        self.db_index = np.zeros(0, dtype=np.int64)
+        if n:
+            self._grow(n)
+
+    def _grow(self, n: int) -> None:
+        if self.direction.size < n:
+            pad = n - self.direction.size
+            self.direction = np.concatenate([self.direction, np.zeros(pad)])
+            self.speed = np.concatenate([self.speed, np.zeros(pad)])
+            self.timer = np.concatenate([self.timer, np.zeros(pad)])
+            self.db_index = np.concatenate([self.db_index, np.zeros(pad, dtype=np.int64)])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(N, 2) commanded world velocity, m/s."""
+        return self.speed[:, None] * np.stack([np.cos(self.direction), np.sin(self.direction)], axis=1)
+
+    def reset(self, idx: np.ndarray, db_index: np.ndarray, reference_velocity: np.ndarray) -> None:
+        self._grow(int(idx.max()) + 1 if idx.size else 0)
+        self.db_index[idx] = db_index
+        self.direction[idx] = np.arctan2(reference_velocity[:, 1], reference_velocity[:, 0])
+        self.speed[idx] = np.linalg.norm(reference_velocity, axis=1)
+        self.timer[idx] = self.rng.uniform(*self.cfg.interval_s, size=idx.size)
+
+    def advance(self, dt: float) -> None:
+        self.timer -= dt
+        due = np.flatnonzero(self.timer <= 0)
+        if due.size:
+            self.resample(due)
+
+    def resample(self, idx: np.ndarray) -> None:
+        for k in idx:
+            lo, hi = self.cfg.speed_mps.get(self.db_names[self.db_index[k]], self.cfg.default_speed_mps)
+            self.speed[k] = 0.0 if self.rng.random() < self.cfg.standing_prob else self.rng.uniform(lo, hi)
+        self.direction[idx] += self.rng.uniform(-self.cfg.turn_rad, self.cfg.turn_rad, size=idx.size)
+        self.timer[idx] = self.rng.uniform(*self.cfg.interval_s, size=idx.size)
+
+    def set(self, idx: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> None:
+        """Goals from outside (a game client or a scripted course)."""
+        self.direction[idx] = direction
+        self.speed[idx] = speed
+        self.timer[idx] = np.inf

@@ -1,0 +1,97 @@
+"""Observation features, pure functions over batched arrays (N characters).
+
+Everything is expressed relative to a character's own heading frame (yaw removed), so a
+policy sees the same numbers wherever and whichever way the character walks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from racon.motion import quat
+from racon.sim.humanoid import END_EFFECTORS, ROOT_QPOS, layout
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def heading_inverse(root_quat: np.ndarray) -> np.ndarray:
+    """(N, 4) rotation that undoes each character's heading."""
+    return quat.from_yaw(-quat.yaw(root_quat))
+
+
+def local_up(root_quat: np.ndarray) -> np.ndarray:
+    """(N, 3) world up seen from the pelvis: its tilt, independent of heading."""
+    return quat.rotate(quat.conjugate(root_quat), np.broadcast_to(UP, root_quat.shape[:-1] + (3,)))
+
+
+def in_heading_frame(root_quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """World vectors (N, ..., 3) rotated into the heading frame of each character."""
+    inv = heading_inverse(root_quat)
+    extra = vectors.ndim - 2
+    return quat.rotate(inv.reshape(inv.shape[0], *([1] * extra), 4), vectors)
+
+
+def character(qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray) -> np.ndarray:
+    """(N, 108): height, tilt, root velocities, joint angles and rates, body positions."""
+    root_pos, root_quat = qpos[:, :3], qpos[:, 3:ROOT_QPOS]
+    rel = in_heading_frame(root_quat, body_pos[:, 1:] - root_pos[:, None])
+    return np.concatenate(
+        [
+            root_pos[:, 2:3],
+            local_up(root_quat),
+            in_heading_frame(root_quat, qvel[:, :3]),
+            qvel[:, 3:6],
+            qpos[:, ROOT_QPOS:],
+            qvel[:, 6:],
+            rel.reshape(rel.shape[0], -1),
+        ],
+        axis=1,
+    )
+
+
+def reference(
+    qpos: np.ndarray, ref_qpos: np.ndarray, ref_qvel: np.ndarray, ref_body_pos: np.ndarray
+) -> np.ndarray:
+    """(N, 80): the reference pose, and where its bodies are relative to the character."""
+    root_pos, root_quat = qpos[:, :3], qpos[:, 3:ROOT_QPOS]
+    rel = in_heading_frame(root_quat, ref_body_pos - root_pos[:, None])
+    return np.concatenate(
+        [
+            ref_qpos[:, ROOT_QPOS:],
+            ref_qpos[:, 2:3],
+            local_up(ref_qpos[:, 3:ROOT_QPOS]),
+            rel.reshape(rel.shape[0], -1),
+            in_heading_frame(root_quat, ref_qvel[:, :3]),
+        ],
+        axis=1,
+    )
+
+
+def goal(root_quat: np.ndarray, goal_velocity: np.ndarray) -> np.ndarray:
+    """(N, 2) the commanded horizontal velocity in the character's heading frame."""
+    v = np.concatenate([goal_velocity, np.zeros((goal_velocity.shape[0], 1))], axis=1)
+    return in_heading_frame(root_quat, v)[:, :2]
+
+
+def discriminator_state(qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray) -> np.ndarray:
+    """(N, 53): one state of a motion as the discriminator sees it (AMP-style features)."""
+    root_pos, root_quat = qpos[:, :3], qpos[:, 3:ROOT_QPOS]
+    ee = body_pos[:, layout().body_indices(END_EFFECTORS)] - root_pos[:, None]
+    ee = in_heading_frame(root_quat, ee)
+    return np.concatenate(
+        [
+            root_pos[:, 2:3],
+            local_up(root_quat),
+            in_heading_frame(root_quat, qvel[:, :3]),
+            qvel[:, 3:6],
+            qpos[:, ROOT_QPOS:],
+            ee.reshape(ee.shape[0], -1),
+        ],
+        axis=1,
+    )
+
+
+CHARACTER_DIM = 108
+REFERENCE_DIM = 80
+GOAL_DIM = 2
+DISC_STATE_DIM = 53

@@ -1,0 +1,301 @@
+"""The RACon environment, batched over N characters: retrieval (paper 2.1) and control (2.2).
+
+One control step is two half-steps, because the controller observes what the retriever
+chose:
+
+    obs_r = env.retrieval_observation()          # s_t, g, raw query
+    env.retrieve(weights, flags)                 # a_retr: Q = w ⊙ q, stitch or step
+    obs_c = env.control_observation()            # s_t, g, s_ref(t+1)
+    result = env.step(pd_residuals)              # a_ctrl -> physics -> rewards, resets
+
+Rewards come back as named terms; the trainer adds the discriminator's prior (which it
+owns) and weights them (``RewardWeights``). Terminations say why (fall or time-out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from racon.database.clipdb import ClipDatabase
+from racon.env import observations as obs
+from racon.env import rewards
+from racon.env.goals import GoalConfig, GoalSampler
+from racon.motion import quat
+from racon.retrieval.query import raw_query
+from racon.retrieval.stitch import Alignment, alignment, apply_qpos, apply_qvel
+from racon.sim.batch import BatchSim, SimConfig
+from racon.sim.humanoid import ROOT_QPOS, layout
+
+# Bodies whose origin below this height means the character fell (hands and feet may touch).
+FALL_BODIES = ("pelvis", "torso", "head")
+
+
+@dataclass
+class EnvConfig:
+    """The environment's settings; every field is stored with each checkpoint."""
+
+    num_envs: int = 256
+    databases: tuple[str, ...] = ("locomotion", "cartwheel")
+    database_probs: tuple[float, ...] = (0.8, 0.2)
+    episode_s: float = 10.0
+    action_scale_rad: float = 0.5  # PD targets = reference angles + scale * action
+    learnable_retriever: bool = True  # False: unit weights, retrieve every retrieval_interval
+    retrieval_interval: int = 10  # steps between retrievals of the fixed retriever
+    max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
+    fall_height_m: float = 0.25
+    max_ref_height_gap_m: float = 0.5
+    max_turn_per_clip_rad: float = 0.8
+    ref_scales: dict = field(
+        default_factory=lambda: {"height": 100.0, "rot": 10.0, "avel": 0.1, "loc": 20.0}
+    )
+    goals: GoalConfig = field(default_factory=GoalConfig)
+    threads: int = 2
+
+
+@dataclass
+class StepResult:
+    terms: dict[str, np.ndarray]  # named reward terms (N,), before weighting
+    done: np.ndarray  # (N,) episode ended this step (fall or time-out)
+    fell: np.ndarray  # (N,) ended by a fall: no bootstrapping
+    timeout: np.ndarray  # (N,) ended by the time limit: bootstrap from the final state
+    disc_fake: np.ndarray  # (N, 3, 53) (s_t, s_t+1, s~_t+2) for the discriminator
+    final_retrieval_obs: np.ndarray  # observations of s_t+1 before any reset, to bootstrap
+    final_control_obs: np.ndarray  # the values of time-outs
+    retrieved: np.ndarray  # (N,) a retrieval happened this step
+    episode_steps: np.ndarray  # (N,) length of the episodes that ended (0 elsewhere)
+
+
+class FrameTable:
+    """The frames of the training databases concatenated, with per-database offsets."""
+
+    def __init__(self, dbs: list[ClipDatabase]) -> None:
+        self.dbs = dbs
+        self.names = [db.name for db in dbs]
+        self.offsets = np.cumsum([0] + [db.qpos.shape[0] for db in dbs])[:-1]
+        self.qpos = np.concatenate([db.qpos for db in dbs]).astype(np.float64)
+        self.qvel = np.concatenate([db.qvel for db in dbs]).astype(np.float64)
+        self.body_pos = np.concatenate([db.body_pos for db in dbs]).astype(np.float64)
+        # For each frame, one past the last frame of its motion.
+        ends = np.empty(self.qpos.shape[0], dtype=np.int64)
+        for db, off in zip(dbs, self.offsets, strict=True):
+            for start, length in zip(db.motion_start, db.motion_length, strict=True):
+                ends[off + start : off + start + length] = off + start + length
+        self.motion_end = ends
+        self.clip_frames = np.array([db.clip_frames for db in dbs])
+
+    def clip_start(self, db_index: int, clips: np.ndarray) -> np.ndarray:
+        return self.offsets[db_index] + self.dbs[db_index].clip_start[clips]
+
+    def disc_states(self, frames: np.ndarray) -> np.ndarray:
+        return obs.discriminator_state(self.qpos[frames], self.qvel[frames], self.body_pos[frames])
+
+    def real_triplets(self, rng: np.random.Generator, count: int, db_index: int | None = None):
+        """(count, 3, 53) consecutive demonstration states (s_t, s_t+1, s_t+2)."""
+        lo, hi = 0, self.qpos.shape[0]
+        if db_index is not None:
+            lo = self.offsets[db_index]
+            hi = lo + self.dbs[db_index].qpos.shape[0]
+        starts = rng.integers(lo, hi, size=4 * count)
+        starts = starts[starts + 2 < self.motion_end[starts]][:count]
+        frames = starts[:, None] + np.arange(3)
+        return self.disc_states(frames.reshape(-1)).reshape(len(starts), 3, -1)
+
+
+class RaconEnv:
+    def __init__(self, config: EnvConfig, databases: dict[str, ClipDatabase], retriever, seed: int = 0):
+        self.cfg = config
+        self.rng = np.random.default_rng(seed)
+        self.table = FrameTable([databases[n] for n in config.databases])
+        self.retriever = retriever
+        self.sim = BatchSim(SimConfig(num_envs=config.num_envs, threads=config.threads))
+        self.n = config.num_envs
+        self.max_steps = round(config.episode_s * self.sim.config.control_hz)
+        self.goals = GoalSampler(config.goals, self.table.names, self.rng, n=config.num_envs)
+        probs = np.asarray(config.database_probs, dtype=float)
+        self.db_probs = probs / probs.sum()
+        n = self.n
+        self.db_index = np.zeros(n, dtype=np.int64)
+        self.ref_frame = np.zeros(n, dtype=np.int64)
+        self.ref_rot = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.ref_source = np.zeros((n, 3))
+        self.ref_target = np.zeros((n, 3))
+        self.since_retrieval = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.retrieved = np.zeros(n, dtype=bool)
+        self.last_weights = np.ones((n, 24), dtype=np.float32)
+        self.reset(np.arange(n))
+
+    # --- episode starts -------------------------------------------------------------
+
+    def reset(self, idx: np.ndarray) -> None:
+        """Reference state initialisation: a random database frame, turned to a random heading."""
+        if idx.size == 0:
+            return
+        t = self.table
+        self.db_index[idx] = self.rng.choice(len(t.dbs), size=idx.size, p=self.db_probs)
+        frames = np.empty(idx.size, dtype=np.int64)
+        for k, d in enumerate(self.db_index[idx]):
+            db = t.dbs[d]
+            clip = self.rng.integers(db.num_clips)
+            frames[k] = t.offsets[d] + db.clip_start[clip] + self.rng.integers(0, db.clip_frames - 3)
+        yaw = self.rng.uniform(-np.pi, np.pi, idx.size)
+        start = t.qpos[frames]
+        # Only the heading of the target root matters to an alignment.
+        align = alignment(start[:, :3], start[:, 3:7], np.zeros((idx.size, 3)), quat.from_yaw(yaw))
+        qpos = apply_qpos(align, start[:, None])[:, 0]
+        qvel = apply_qvel(align, t.qvel[frames][:, None])[:, 0]
+        self.sim.reset(idx, qpos, qvel)
+        self._set_reference(idx, frames, align)
+        self.steps[idx] = 0
+        self.since_retrieval[idx] = 0
+        self.goals.reset(idx, self.db_index[idx], self._reference_velocity(idx))
+
+    def _set_reference(self, idx: np.ndarray, frames: np.ndarray, align: Alignment) -> None:
+        self.ref_frame[idx] = frames
+        self.ref_rot[idx] = align.rotation
+        self.ref_source[idx] = align.source
+        self.ref_target[idx] = align.target
+
+    def _alignment(self, idx: np.ndarray | slice = slice(None)) -> Alignment:
+        rot = self.ref_rot[idx]
+        return Alignment(rotation=rot, delta_yaw=quat.yaw(rot), source=self.ref_source[idx],
+                         target=self.ref_target[idx])
+
+    def reference_state(self, offset: int, idx: np.ndarray | slice = slice(None)):
+        """qpos, qvel, body positions of the stitched reference ``offset`` frames ahead."""
+        frames = self.ref_frame[idx] + offset
+        align = self._alignment(idx)
+        t = self.table
+        qpos = apply_qpos(align, t.qpos[frames][:, None])[:, 0]
+        qvel = apply_qvel(align, t.qvel[frames][:, None])[:, 0]
+        body = align.points(t.body_pos[frames], frames_axis=1)
+        return qpos, qvel, body
+
+    def _reference_velocity(self, idx: np.ndarray) -> np.ndarray:
+        _, qvel, _ = self.reference_state(1, idx)
+        return qvel[:, :2]
+
+    # --- retrieval half-step --------------------------------------------------------
+
+    def query(self) -> np.ndarray:
+        """Raw queries (N, 24) from the characters' states and goals (the keys' extractor)."""
+        qpos, qvel = self.sim.qpos, self.sim.qvel
+        root_quat = qpos[:, 3:ROOT_QPOS]
+        goal_local = obs.goal(root_quat, self.goals.velocity)
+        dyaw = np.angle(np.exp(1j * (self.goals.direction - quat.yaw(root_quat))))
+        turn = np.clip(dyaw, -self.cfg.max_turn_per_clip_rad, self.cfg.max_turn_per_clip_rad)
+        moving = np.linalg.norm(self.goals.velocity, axis=1) > rewards.STILL_MPS
+        return raw_query(qpos[:, :3], root_quat, qvel[:, :3], self.sim.body_pos, goal_local,
+                         np.where(moving, turn, 0.0))
+
+    def character_observation(self) -> np.ndarray:
+        return obs.character(self.sim.qpos, self.sim.qvel, self.sim.body_pos)
+
+    def retrieval_observation(self) -> np.ndarray:
+        """(N, 108 + 2 + 24 + 1): character, goal, raw query, share of the clip left."""
+        left = (self.table.motion_end[self.ref_frame] - self.ref_frame).astype(float)
+        return np.concatenate(
+            [
+                self.character_observation(),
+                obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
+                self.query(),
+                np.minimum(left / 15.0, 2.0)[:, None],
+            ],
+            axis=1,
+        ).astype(np.float32)
+
+    def retrieve(self, weight_actions: np.ndarray | None, flags: np.ndarray | None) -> None:
+        """Apply the retrieval action; retrieval is forced at episode starts and clip ends."""
+        n = self.n
+        exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
+        if self.cfg.learnable_retriever and flags is not None:
+            want = flags.astype(bool)
+            weights = np.exp(np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log))
+        else:
+            want = self.since_retrieval >= self.cfg.retrieval_interval
+            weights = np.ones((n, 24), dtype=np.float32)
+        want = want | exhausted | (self.steps == 0)
+        self.retrieved = want
+        self.last_weights = weights.astype(np.float32)
+        idx_all = np.flatnonzero(want)
+        if idx_all.size == 0:
+            self.since_retrieval += 1
+            return
+        queries = self.query()
+        qpos = self.sim.qpos
+        for d, name in enumerate(self.table.names):
+            idx = idx_all[self.db_index[idx_all] == d]
+            if idx.size == 0:
+                continue
+            found = self.retriever.retrieve(name, queries[idx], weights[idx], k=1)
+            frames = self.table.clip_start(d, found.ids[:, 0])
+            clip = self.table.qpos[frames]
+            align = alignment(clip[:, :3], clip[:, 3:7], qpos[idx, :3], qpos[idx, 3:7])
+            self._set_reference(idx, frames, align)
+        self.since_retrieval[want] = 0
+        self.since_retrieval[~want] += 1
+
+    # --- control half-step ----------------------------------------------------------
+
+    def control_observation(self) -> np.ndarray:
+        """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
+        ref_qpos, ref_qvel, ref_body = self.reference_state(1)
+        return np.concatenate(
+            [
+                self.character_observation(),
+                obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
+                obs.reference(self.sim.qpos, ref_qpos, ref_qvel, ref_body),
+            ],
+            axis=1,
+        ).astype(np.float32)
+
+    def pd_targets(self, actions: np.ndarray) -> np.ndarray:
+        """Residual PD targets around the reference's next pose, within the joint limits."""
+        lay = layout()
+        ref_angles = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
+        return np.clip(ref_angles + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        sim = self.sim
+        if not np.all(np.isfinite(actions)):
+            raise ValueError("non-finite actions")
+        before = obs.discriminator_state(sim.qpos, sim.qvel, sim.body_pos)
+        goal_velocity = self.goals.velocity.copy()
+        retr_qpos, retr_qvel, retr_body = self.reference_state(1)
+        sim.step(self.pd_targets(actions))
+        self.ref_frame += 1
+        self.steps += 1
+        qpos, qvel, body = sim.qpos, sim.qvel, sim.body_pos
+        after = obs.discriminator_state(qpos, qvel, body)
+        ahead_qpos, ahead_qvel, ahead_body = self.reference_state(1)
+        ahead = obs.discriminator_state(ahead_qpos, ahead_qvel, ahead_body)
+        terms = rewards.reference_terms(qpos, qvel, body, retr_qpos, retr_qvel, retr_body, self.cfg.ref_scales)
+        terms["goal"] = rewards.goal(qvel[:, :2], goal_velocity)
+        terms["goal_retrieved"] = rewards.goal(retr_qvel[:, :2], goal_velocity)
+        lay = layout()
+        low = body[:, lay.body_indices(FALL_BODIES), 2].min(axis=1)
+        fell = (low < self.cfg.fall_height_m) | (np.abs(qpos[:, 2] - retr_qpos[:, 2]) > self.cfg.max_ref_height_gap_m)
+        fell |= ~np.all(np.isfinite(sim.state), axis=1)
+        timeout = (self.steps >= self.max_steps) & ~fell
+        done = fell | timeout
+        final_r = self.retrieval_observation()
+        final_c = self.control_observation()
+        lengths = np.where(done, self.steps, 0)
+        self.goals.advance(sim.control_dt)
+        self.reset(np.flatnonzero(done))
+        return StepResult(
+            terms=terms,
+            done=done,
+            fell=fell,
+            timeout=timeout,
+            disc_fake=np.stack([before, after, ahead], axis=1).astype(np.float32),
+            final_retrieval_obs=final_r,
+            final_control_obs=final_c,
+            retrieved=self.retrieved.copy(),
+            episode_steps=lengths,
+        )
+
+    def close(self) -> None:
+        self.sim.close()

@@ -1,0 +1,60 @@
+"""Reward terms, pure functions over batched arrays; each returns (N,) in [0, 1].
+
+The control reward (paper eq. 3) is ``w_g r_g + w_ref r_ref + w_prior r_prior`` with the
+reference reward of eq. 2 built from root height, root tilt (independent of yaw), root
+angular velocity in the root frame and end-effector positions relative to the root. The
+retrieval reward (eq. 1) is ``w_g r~_g + w_prior r_prior`` with the goal term measured on
+the retrieved reference instead of the character.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from racon.env.observations import in_heading_frame, local_up
+from racon.sim.humanoid import END_EFFECTORS, ROOT_QPOS, layout
+
+STILL_MPS = 0.1  # below this commanded speed, direction is meaningless
+
+
+def goal_distance(velocity: np.ndarray, goal_velocity: np.ndarray) -> np.ndarray:
+    """d(g, q): (1 - cosine similarity) of the horizontal velocities plus their norm difference."""
+    v_norm = np.linalg.norm(velocity, axis=1)
+    g_norm = np.linalg.norm(goal_velocity, axis=1)
+    cos = np.sum(velocity * goal_velocity, axis=1) / np.maximum(v_norm * g_norm, 1e-6)
+    direction = np.where(g_norm > STILL_MPS, 1.0 - cos, 0.0)
+    return direction + np.abs(v_norm - g_norm)
+
+
+def goal(velocity: np.ndarray, goal_velocity: np.ndarray) -> np.ndarray:
+    return np.exp(-goal_distance(velocity, goal_velocity))
+
+
+def reference_terms(
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    body_pos: np.ndarray,
+    ref_qpos: np.ndarray,
+    ref_qvel: np.ndarray,
+    ref_body_pos: np.ndarray,
+    scales: dict[str, float],
+) -> dict[str, np.ndarray]:
+    """The four terms of eq. 2 as exp(-scale * squared error)."""
+    height = (qpos[:, 2] - ref_qpos[:, 2]) ** 2
+    tilt = np.sum((local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1)
+    avel = np.sum((qvel[:, 3:6] - ref_qvel[:, 3:6]) ** 2, axis=1)
+    ee = layout().body_indices(END_EFFECTORS)
+    ours = in_heading_frame(qpos[:, 3:ROOT_QPOS], body_pos[:, ee] - qpos[:, None, :3])
+    theirs = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_body_pos[:, ee] - ref_qpos[:, None, :3])
+    loc = np.sum((ours - theirs) ** 2, axis=(1, 2))
+    return {
+        "ref_height": np.exp(-scales["height"] * height),
+        "ref_rot": np.exp(-scales["rot"] * tilt),
+        "ref_avel": np.exp(-scales["avel"] * avel),
+        "ref_loc": np.exp(-scales["loc"] * loc),
+    }
+
+
+def prior(disc_probability: np.ndarray, alpha: float, eps: float = 1e-4) -> np.ndarray:
+    """Eq. 5: -alpha log(max(1 - D, eps)) for discriminator outputs D in [0, 1]."""
+    return -alpha * np.log(np.maximum(1.0 - disc_probability, eps))

@@ -1,0 +1,328 @@
+"""The RACon training loop in one process: both policies with PPO, jointly, end to end.
+
+Per iteration: ``horizon`` control steps of all environments (retrieval policy, then the
+controller, then physics), the discriminator's prior reward on (s_t, s_t+1, s~_t+2), GAE for
+both policies, PPO updates, a discriminator update on demonstration triplets, metrics and
+checkpoints (safetensors, with the resolved config and the feature layout).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from safetensors.torch import load_file, save_file
+
+from racon.database import registry
+from racon.database.features import LOCOMOTION_V1
+from racon.env.goals import GoalConfig
+from racon.env.observations import DISC_STATE_DIM
+from racon.env.racon_env import EnvConfig, RaconEnv
+from racon.rl.discriminator import discriminator_loss, prior_reward
+from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
+from racon.rl.ppo import PPOConfig, gae, ppo_update
+from racon.retrieval.retriever import LocalRetriever
+
+REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc")
+
+
+@dataclass
+class RewardConfig:
+    """Weights of eq. 1, 2 and 3, and the prior's scale (eq. 5)."""
+
+    ctrl_goal: float = 0.3
+    ctrl_ref: float = 0.5
+    ctrl_prior: float = 0.2
+    retr_goal: float = 0.7
+    retr_prior: float = 0.3
+    ref_terms: dict = field(
+        default_factory=lambda: {"ref_height": 0.2, "ref_rot": 0.3, "ref_avel": 0.1, "ref_loc": 0.4}
+    )
+    prior_alpha: float = 0.5
+
+
+@dataclass
+class DiscConfig:
+    hidden: list = field(default_factory=lambda: [256, 256])
+    lr: float = 1e-4
+    gp_weight: float = 5.0
+    minibatch: int = 2048
+    updates: int = 4  # minibatches per iteration
+    retrieval_augmented: bool = True  # False: a plain (s_t, s_t+1) discriminator (ablation)
+
+
+@dataclass
+class TrainConfig:
+    name: str = "racon"
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    horizon: int = 32
+    iterations: int = 2000
+    gamma: float = 0.97
+    lam: float = 0.95
+    policy_hidden: list = field(default_factory=lambda: [512, 256])
+    critic_hidden: list = field(default_factory=lambda: [512, 256])
+    init_log_std: float = -1.5
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    disc: DiscConfig = field(default_factory=DiscConfig)
+    checkpoint_every: int = 20
+    out_dir: str = "runs"
+    torch_threads: int = 2
+
+
+# --- configs ------------------------------------------------------------------------------
+
+_NESTED = {"env": EnvConfig, "ppo": PPOConfig, "rewards": RewardConfig, "disc": DiscConfig, "goals": GoalConfig}
+
+
+def _from_dict(cls, data: dict):
+    kwargs = {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in names:
+            raise ValueError(f"{cls.__name__} has no setting '{key}'")
+        if key in _NESTED and isinstance(value, dict):
+            value = _from_dict(_NESTED[key], value)
+        elif isinstance(value, list) and key in ("databases", "database_probs"):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def load_train_config(path: str | Path | None, overrides: list[str] = ()) -> TrainConfig:
+    """A config from YAML, with ``key.sub=value`` overrides (values parsed as YAML)."""
+    data = yaml.safe_load(Path(path).read_text()) if path else {}
+    data = data or {}
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"override '{item}' is not key=value")
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = yaml.safe_load(raw)
+    return _from_dict(TrainConfig, data)
+
+
+def config_to_dict(cfg) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=list))
+
+
+# --- the trainer --------------------------------------------------------------------------
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, run_dir: Path | None = None) -> None:
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        torch.set_num_threads(cfg.torch_threads)
+        self.run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        dbs = {n: registry.load(n) for n in cfg.env.databases}
+        self.retriever = LocalRetriever()
+        for name, db in dbs.items():
+            self.retriever.register(name, db)
+        self.env = RaconEnv(cfg.env, dbs, self.retriever, seed=cfg.seed)
+        env = self.env
+        r_dim = env.retrieval_observation().shape[1]
+        c_dim = env.control_observation().shape[1]
+        self.ctrl = GaussianPolicy(c_dim, env.sim.nu, cfg.policy_hidden, cfg.init_log_std)
+        self.ctrl_critic = Critic(c_dim, cfg.critic_hidden)
+        self.retr = RetrievalPolicy(r_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5)
+        self.retr_critic = Critic(r_dim, cfg.critic_hidden)
+        disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
+        self.disc = Discriminator(disc_in, cfg.disc.hidden)
+        self.opt_ctrl = torch.optim.Adam([*self.ctrl.parameters(), *self.ctrl_critic.parameters()], lr=cfg.ppo.lr)
+        self.opt_retr = torch.optim.Adam([*self.retr.parameters(), *self.retr_critic.parameters()], lr=cfg.ppo.lr)
+        self.opt_disc = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc.lr)
+        self.iteration = 0
+        self.samples = 0
+        self.wall_s = 0.0
+        self.rng = np.random.default_rng(cfg.seed + 1)
+
+    # --- persistence -------------------------------------------------------------------
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"ctrl": self.ctrl, "ctrl_critic": self.ctrl_critic, "retr": self.retr,
+                "retr_critic": self.retr_critic, "disc": self.disc}
+
+    def save(self, name: str = "last") -> Path:
+        tensors = {f"{m}.{k}": v.detach().contiguous() for m, mod in self.modules().items()
+                   for k, v in mod.state_dict().items()}
+        meta = {
+            "config": json.dumps(config_to_dict(self.cfg)),
+            "feature_layout": json.dumps(LOCOMOTION_V1.to_json()),
+            "iteration": str(self.iteration),
+            "samples": str(self.samples),
+            "wall_s": f"{self.wall_s:.1f}",
+        }
+        path = self.run_dir / f"{name}.safetensors"
+        tmp = path.with_suffix(".tmp")
+        save_file(tensors, str(tmp), metadata=meta)
+        tmp.replace(path)
+        opt = {k: o.state_dict() for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))}
+        torch.save(opt, self.run_dir / f"{name}.optim.pt")
+        (self.run_dir / "config.json").write_text(json.dumps(config_to_dict(self.cfg), indent=1))
+        return path
+
+    def load(self, path: Path) -> None:
+        from safetensors import safe_open
+
+        tensors = load_file(str(path))
+        for m, mod in self.modules().items():
+            mod.load_state_dict({k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")})
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata()
+        self.iteration = int(meta["iteration"])
+        self.samples = int(meta["samples"])
+        self.wall_s = float(meta["wall_s"])
+        opt_path = path.with_name(path.name.replace(".safetensors", ".optim.pt"))
+        if opt_path.exists():
+            # Our own file, written by save(); tensors only.
+            opt = torch.load(opt_path, weights_only=True)
+            self.opt_ctrl.load_state_dict(opt["ctrl"])
+            self.opt_retr.load_state_dict(opt["retr"])
+            self.opt_disc.load_state_dict(opt["disc"])
+
+    # --- one iteration -----------------------------------------------------------------
+
+    def collect(self) -> dict:
+        env, cfg = self.env, self.cfg
+        T, N = cfg.horizon, env.n
+        learn_retr = cfg.env.learnable_retriever
+        buf = {k: [] for k in ("obs_r", "act_r", "logp_r", "obs_c", "act_c", "logp_c", "fin_r", "fin_c",
+                               "fell", "done", "fake", "goal", "goal_retrieved", *REF_TERMS, "retrieved")}
+        ended = []
+        reasons = {"fall": 0, "timeout": 0}
+        for _ in range(T):
+            obs_r = env.retrieval_observation()
+            with torch.no_grad():
+                tr = torch.from_numpy(obs_r)
+                act_r, logp_r = self.retr.sample(tr)
+            a_r = act_r.numpy()
+            env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learn_retr else None)
+            obs_c = env.control_observation()
+            with torch.no_grad():
+                dist = self.ctrl.distribution(torch.from_numpy(obs_c))
+                act_c = dist.sample()
+                logp_c = dist.log_prob(act_c).sum(-1)
+            res = env.step(np.clip(act_c.numpy(), -3.0, 3.0))
+            for key, val in (("obs_r", obs_r), ("act_r", a_r), ("logp_r", logp_r.numpy()), ("obs_c", obs_c),
+                             ("act_c", act_c.numpy()), ("logp_c", logp_c.numpy()), ("fin_r", res.final_retrieval_obs),
+                             ("fin_c", res.final_control_obs), ("fell", res.fell), ("done", res.done),
+                             ("fake", res.disc_fake), ("retrieved", res.retrieved)):
+                buf[key].append(val)
+            for term in ("goal", "goal_retrieved", *REF_TERMS):
+                buf[term].append(res.terms[term])
+            ended.extend(res.episode_steps[res.done].tolist())
+            reasons["fall"] += int(res.fell.sum())
+            reasons["timeout"] += int(res.timeout.sum())
+        out = {k: np.stack(v) for k, v in buf.items()}
+        out["episode_lengths"] = ended
+        out["reasons"] = reasons
+        return out
+
+    def iterate(self) -> dict[str, float]:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        roll = self.collect()
+        t_collect = time.perf_counter() - t0
+        T, N = roll["done"].shape
+        flat = lambda x: torch.from_numpy(np.ascontiguousarray(x.reshape(T * N, *x.shape[2:])))  # noqa: E731
+        fake = flat(roll["fake"]).float()
+        if not cfg.disc.retrieval_augmented:
+            fake = fake[:, :2]
+        fake = fake.reshape(T * N, -1)
+        prior = prior_reward(self.disc, fake, cfg.rewards.prior_alpha).numpy().reshape(T, N)
+        rw = cfg.rewards
+        ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
+        r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
+        r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
+        # Observation statistics from this rollout, before the update uses them.
+        for mod, key in ((self.ctrl.norm, "obs_c"), (self.ctrl_critic.norm, "obs_c"),
+                         (self.retr.norm, "obs_r"), (self.retr_critic.norm, "obs_r")):
+            mod.update(flat(roll[key]))
+        stats: dict[str, float] = {}
+        parts = [("ctrl", self.ctrl, self.ctrl_critic, self.opt_ctrl, "obs_c", "act_c", "logp_c", "fin_c", r_ctrl)]
+        if cfg.env.learnable_retriever:
+            parts.append(("retr", self.retr, self.retr_critic, self.opt_retr, "obs_r", "act_r", "logp_r", "fin_r", r_retr))
+        for label, policy, critic, opt, ok, ak, lk, fk, reward in parts:
+            with torch.no_grad():
+                values = critic(flat(roll[ok])).numpy().reshape(T, N)
+                next_values = critic(flat(roll[fk])).numpy().reshape(T, N)
+            adv, ret = gae(reward.astype(np.float32), values, next_values, roll["fell"].astype(np.float32),
+                           roll["done"].astype(np.float32), cfg.gamma, cfg.lam)
+            batch = {"obs": flat(roll[ok]), "obs_critic": flat(roll[ok]), "actions": flat(roll[ak]).float(),
+                     "logp": flat(roll[lk]).float(), "adv": flat(adv), "returns": flat(ret)}
+            for k, v in ppo_update(policy, critic, opt, batch, cfg.ppo).items():
+                stats[f"{label}/{k}"] = v
+            stats[f"{label}/reward"] = float(reward.mean())
+        # Discriminator: demonstrations from the training databases against this rollout.
+        self.disc.norm.update(self._real(cfg.disc.minibatch * 2))
+        for _ in range(cfg.disc.updates):
+            real = self._real(cfg.disc.minibatch)
+            pick = torch.randint(0, fake.shape[0], (real.shape[0],))
+            loss, dstats = discriminator_loss(self.disc, real, fake[pick], cfg.disc.gp_weight)
+            self.opt_disc.zero_grad(set_to_none=True)
+            loss.backward()
+            self.opt_disc.step()
+        stats.update(dstats)
+        elapsed = time.perf_counter() - t0
+        self.iteration += 1
+        self.samples += T * N
+        self.wall_s += elapsed
+        lengths = roll["episode_lengths"]
+        stats.update({
+            "reward/goal": float(roll["goal"].mean()),
+            "reward/goal_retrieved": float(roll["goal_retrieved"].mean()),
+            "reward/prior": float(prior.mean()),
+            **{f"reward/{k}": float(roll[k].mean()) for k in REF_TERMS},
+            "episode/length_s": float(np.mean(lengths) / self.env.sim.config.control_hz) if lengths else float("nan"),
+            "episode/falls": roll["reasons"]["fall"],
+            "episode/timeouts": roll["reasons"]["timeout"],
+            "retrieval/rate": float(roll["retrieved"].mean()),
+            "perf/samples_per_s": T * N / elapsed,
+            "perf/collect_share": t_collect / elapsed,
+        })
+        return stats
+
+    def _real(self, count: int) -> torch.Tensor:
+        real = self.env.table.real_triplets(self.rng, count)
+        if not self.cfg.disc.retrieval_augmented:
+            real = real[:, :2]
+        return torch.from_numpy(real.reshape(real.shape[0], -1)).float()
+
+
+class MetricsLog:
+    """Every metric of every iteration to CSV and TensorBoard event files."""
+
+    def __init__(self, run_dir: Path) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.csv_path = run_dir / "metrics.csv"
+        self.writer = SummaryWriter(str(run_dir / "tb"))
+        self.fields: list[str] | None = None
+        if self.csv_path.exists():
+            with self.csv_path.open() as f:
+                self.fields = next(csv.reader(f), None)
+
+    def write(self, iteration: int, samples: int, wall_s: float, stats: dict[str, float]) -> None:
+        row = {"iteration": iteration, "samples": samples, "wall_s": round(wall_s, 1), **stats}
+        if self.fields is None:
+            self.fields = list(row)
+            with self.csv_path.open("w", newline="") as f:
+                csv.writer(f).writerow(self.fields)
+        with self.csv_path.open("a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self.fields])
+        for k, v in stats.items():
+            self.writer.add_scalar(k, v, samples)
+        self.writer.flush()

@@ -1,0 +1,99 @@
+"""Many humanoids stepped together, in C, on all cores.
+
+All state lives in one array of MuJoCo "full physics" states (N, 70): time, qpos, qvel.
+A control step holds each character's PD targets for ``substeps`` physics steps, run by
+``mujoco.rollout`` on a persistent thread pool; only the forward kinematics needed for
+observations is done per character afterwards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from racon.sim.humanoid import load_model
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+CONTROL_HZ = 30.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    num_envs: int = 256
+    control_hz: float = CONTROL_HZ
+    threads: int = 2
+
+
+class BatchSim:
+    def __init__(self, config: SimConfig, model: mujoco.MjModel | None = None) -> None:
+        self.model = model or load_model()
+        self.config = config
+        self.substeps = round(1.0 / (config.control_hz * self.model.opt.timestep))
+        if abs(self.substeps * self.model.opt.timestep * config.control_hz - 1.0) > 1e-6:
+            raise ValueError("the physics time step must divide the control period")
+        self.num = config.num_envs
+        self.nq, self.nv, self.nu = self.model.nq, self.model.nv, self.model.nu
+        nstate = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        if nstate != 1 + self.nq + self.nv:
+            raise ValueError(f"unexpected MuJoCo state size {nstate}")
+        self.state = np.zeros((self.num, nstate))
+        self.warmstart = np.zeros((self.num, self.nv))
+        self._datas = [mujoco.MjData(self.model) for _ in range(config.threads)]
+        self._runner = rollout.Rollout(nthread=config.threads)
+        self._fk = mujoco.MjData(self.model)
+        self._out_state = np.empty((self.num, self.substeps, nstate))
+        self._out_sensor = np.empty((self.num, self.substeps, self.model.nsensordata))
+        nb = self.model.nbody - 1
+        self.body_pos = np.zeros((self.num, nb, 3))
+        self.body_quat = np.zeros((self.num, nb, 4))
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self.state[:, 1 : 1 + self.nq]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self.state[:, 1 + self.nq :]
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.config.control_hz
+
+    def reset(self, idx: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Put characters ``idx`` into the given states (reference state initialisation)."""
+        self.state[idx, 0] = 0.0
+        self.state[idx, 1 : 1 + self.nq] = qpos
+        self.state[idx, 1 + self.nq :] = qvel
+        self.warmstart[idx] = 0.0
+        self.update_kinematics(idx)
+
+    def step(self, ctrl: np.ndarray) -> None:
+        """One control step: ``ctrl`` (N, 28) PD targets held for every physics substep."""
+        self._runner.rollout(
+            self.model,
+            self._datas,
+            self.state,
+            ctrl[:, None, :],
+            nstep=self.substeps,
+            initial_warmstart=self.warmstart,
+            state=self._out_state,
+            sensordata=self._out_sensor,
+        )
+        self.state[:] = self._out_state[:, -1]
+        self.update_kinematics()
+
+    def update_kinematics(self, idx: np.ndarray | None = None) -> None:
+        """Body poses of characters ``idx`` (all by default) from their qpos."""
+        data = self._fk
+        rows = range(self.num) if idx is None else np.atleast_1d(idx)
+        for i in rows:
+            data.qpos[:] = self.state[i, 1 : 1 + self.nq]
+            mujoco.mj_kinematics(self.model, data)
+            self.body_pos[i] = data.xpos[1:]
+            self.body_quat[i] = data.xquat[1:]
+
+    def close(self) -> None:
+        self._runner.close()
