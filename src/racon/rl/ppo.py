@@ -65,7 +65,10 @@ def ppo_update(policy, critic, optimizer, batch: dict[str, torch.Tensor], cfg: P
             loss = -surrogate.mean() + cfg.value_coef * value_loss - cfg.entropy_coef * entropy.mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(list(policy.parameters()) + list(critic.parameters()), cfg.max_grad_norm)
+            # Clipped separately: the value loss is larger by orders of magnitude early on and
+            # would otherwise scale the policy's gradient down with its own.
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
             optimizer.step()
             with torch.no_grad():
                 kl = (batch["logp"][mb] - logp).mean().item()

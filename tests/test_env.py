@@ -1,0 +1,79 @@
+"""The batched RACon environment and its pure reward and observation functions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from racon.database import registry
+from racon.env import rewards
+from racon.env.racon_env import EnvConfig, RaconEnv
+from racon.retrieval.retriever import LocalRetriever
+
+
+def test_goal_distance_hand_cases():
+    g = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [2.0, 0.0]])
+    v = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.0], [-2.0, 0.0]])
+    d = rewards.goal_distance(v, g)
+    np.testing.assert_allclose(d, [0.0, 1.0, 0.5, 2.0], atol=1e-9)
+    assert rewards.goal(v, g)[0] == pytest.approx(1.0)
+
+
+def test_prior_reward_is_eq5():
+    np.testing.assert_allclose(rewards.prior(np.array([0.0, 0.5, 1.0]), alpha=2.0),
+                               [0.0, -2.0 * np.log(0.5), -2.0 * np.log(1e-4)])
+
+
+@pytest.fixture(scope="module")
+def env():
+    dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
+    retriever = LocalRetriever()
+    for name, db in dbs.items():
+        retriever.register(name, db)
+    e = RaconEnv(EnvConfig(num_envs=8, threads=1), dbs, retriever, seed=3)
+    yield e
+    e.close()
+
+
+def test_reset_starts_on_the_reference(env):
+    """Reference state initialisation: the character starts exactly on its reference."""
+    ref_qpos, _, ref_body = env.reference_state(0)
+    np.testing.assert_allclose(env.sim.qpos, ref_qpos, atol=1e-5)
+    np.testing.assert_allclose(env.sim.body_pos, ref_body, atol=1e-4)
+
+
+def test_one_step_shapes_terms_and_reasons(env):
+    obs_r = env.retrieval_observation()
+    assert obs_r.shape == (8, 135) and np.all(np.isfinite(obs_r))
+    env.retrieve(np.zeros((8, 24)), np.ones(8))
+    assert env.retrieved.all()
+    # Stitching: each new reference starts at the character's root, with its heading.
+    ref_qpos, _, _ = env.reference_state(0)
+    np.testing.assert_allclose(ref_qpos[:, :2], env.sim.qpos[:, :2], atol=1e-6)
+    obs_c = env.control_observation()
+    assert obs_c.shape == (8, 190)
+    result = env.step(np.zeros((8, 28)))
+    for name in ("goal", "goal_retrieved", "ref_height", "ref_rot", "ref_avel", "ref_loc"):
+        assert result.terms[name].shape == (8,)
+        assert np.all((result.terms[name] >= 0) & (result.terms[name] <= 1))
+    assert result.disc_fake.shape == (8, 3, 53)
+    assert not np.any(result.fell & result.timeout)
+
+
+def test_falls_are_detected_and_reset(env):
+    """Pushing the PD targets to their limits makes characters fall; they restart standing."""
+    fell = np.zeros(8, dtype=bool)
+    for _ in range(90):
+        env.retrieve(None, None)
+        env.control_observation()
+        res = env.step(np.full((8, 28), 3.0))
+        fell |= res.fell
+    assert fell.any()
+    assert np.all(env.sim.qpos[:, 2] > 0.3)  # every character is standing again or still up
+
+
+def test_non_finite_actions_are_refused(env):
+    env.retrieve(None, None)
+    env.control_observation()
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.full((8, 28), np.nan))

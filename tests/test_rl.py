@@ -1,0 +1,71 @@
+"""Learning code: advantage estimation, the discriminator loss, and the real loop on a tiny budget."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from racon.cli import app
+from racon.rl.discriminator import discriminator_loss, prior_reward
+from racon.rl.networks import Discriminator
+from racon.rl.ppo import gae
+
+
+def test_gae_by_hand():
+    rewards = np.array([[1.0], [1.0], [1.0]])
+    values = np.array([[0.5], [0.5], [0.5]])
+    next_values = np.array([[0.5], [0.5], [2.0]])
+    terminal = np.zeros((3, 1))
+    done = np.array([[0.0], [1.0], [0.0]])  # a time-out after step 1: bootstrap, but cut the trace
+    adv, ret = gae(rewards, values, next_values, terminal, done, gamma=0.5, lam=1.0)
+    d2 = 1 + 0.5 * 2.0 - 0.5
+    d1 = 1 + 0.5 * 0.5 - 0.5
+    d0 = 1 + 0.5 * 0.5 - 0.5
+    np.testing.assert_allclose(adv[:, 0], [d0 + 0.5 * d1, d1, d2])
+    np.testing.assert_allclose(ret, adv + values)
+    fall = gae(rewards, values, next_values, np.array([[0.0], [0.0], [1.0]]), done, 0.5, 1.0)[0]
+    assert fall[2, 0] == pytest.approx(1 - 0.5)  # no bootstrap after a fall
+
+
+def test_discriminator_learns_to_tell_apart():
+    torch.manual_seed(0)
+    disc = Discriminator(6, [32, 32])
+    opt = torch.optim.Adam(disc.parameters(), lr=1e-2)
+    real = torch.randn(512, 6) + 2.0
+    fake = torch.randn(512, 6) - 2.0
+    disc.norm.update(real)
+    for _ in range(100):
+        loss, stats = discriminator_loss(disc, real, fake, gp_weight=1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert stats["disc_accuracy"] > 0.95
+    assert prior_reward(disc, real[:10], 1.0).mean() > prior_reward(disc, fake[:10], 1.0).mean()
+
+
+@pytest.mark.slow
+def test_training_smoke_run_and_resume(tmp_path):
+    runner = CliRunner()
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--run-dir", str(run)])
+    assert result.exit_code == 0, result.output
+    assert (run / "last.safetensors").exists() and (run / "config.json").exists()
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert len(rows) == 2 and float(rows[-1]["samples"]) == 2 * 16 * 8
+    assert any(name.startswith("events") for name in __import__("os").listdir(run / "tb"))
+    result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--run-dir", str(run), "--resume",
+                                 "--set", "iterations=3"])
+    assert result.exit_code == 0, result.output
+    assert "resumed" in result.output
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+
+
+def test_bad_override_is_a_clear_error(tmp_path):
+    result = CliRunner().invoke(app, ["train", "configs/train/smoke.yaml", "--set", "env.no_such=1",
+                                      "--run-dir", str(tmp_path)])
+    assert result.exit_code == 2 and "no setting 'no_such'" in result.output
