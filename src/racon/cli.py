@@ -203,3 +203,35 @@ def train(
                 trainer.save()
         trainer.save()
     console.print(f"done: {trainer.samples} samples in {trainer.wall_s:.0f} s -> {trainer.run_dir}")
+
+
+@app.command("eval")
+def evaluate_cmd(
+    checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],
+    course: Annotated[str, typer.Option(help="goal course")] = "speed_steps",
+    episodes: Annotated[int, typer.Option(min=1)] = 50,
+    seconds: Annotated[float, typer.Option(min=1.0)] = 20.0,
+    database: Annotated[str, typer.Option(help="database to drive with")] = "locomotion",
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
+) -> None:
+    """Run a trained policy on a scripted goal course; prints TRate, Len and MVE as JSON."""
+    from racon.eval.courses import speed_steps
+    from racon.eval.run import evaluate
+    from racon.rl.checkpoint import load_policies
+
+    courses = {"speed_steps": speed_steps}
+    if course not in courses:
+        raise _fail(f"unknown course '{course}' (known: {', '.join(courses)})")
+    try:
+        policies = load_policies(checkpoint)
+    except ValueError as exc:
+        raise _fail(str(exc)) from exc
+    result = evaluate(policies, courses[course](episodes, seconds=seconds, seed=seed), (database,), seed=seed)
+    result.update({"checkpoint": str(checkpoint), "iteration": policies.iteration,
+                   "samples": policies.samples, "course": course, "database": database, "seed": seed})
+    text = json.dumps(result, indent=1)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    typer.echo(text)

@@ -1,0 +1,1 @@
+"""Evaluation: metrics (pure), scripted goal courses, and running a policy on them."""

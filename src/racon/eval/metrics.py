@@ -1,0 +1,57 @@
+"""Evaluation metrics, pure functions (the paper's Table 1 columns)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray) -> float:
+    """MVE: mean norm of the horizontal velocity error (m/s) over the steps where ``alive``.
+
+    commanded, actual (T, N, 2); alive (T, N) bool.
+    """
+    err = np.linalg.norm(commanded - actual, axis=-1)
+    return float(err[alive].mean()) if alive.any() else float("nan")
+
+
+def termination_rate(fell: np.ndarray) -> float:
+    """TRate: share of episodes that ended in a fall. fell (E,) bool."""
+    return float(np.mean(fell)) if fell.size else float("nan")
+
+
+def mean_length(lengths: np.ndarray, max_length: int) -> float:
+    """Len: mean episode length as a share of the maximum. lengths (E,) steps."""
+    return (
+        float(np.mean(np.minimum(lengths, max_length)) / max_length)
+        if lengths.size
+        else float("nan")
+    )
+
+
+def error_after_steps(
+    commanded_speed: np.ndarray,
+    actual: np.ndarray,
+    alive: np.ndarray,
+    fps: float,
+    window_s: float = 3.0,
+) -> np.ndarray:
+    """Mean speed error (m/s) as a function of time since the last commanded speed change,
+    over ``window_s`` seconds: (window_frames,) with NaN where no sample exists. Frames
+    before an episode's first change are not counted (nothing was stepped yet)."""
+    frames = int(round(window_s * fps))
+    speed = np.linalg.norm(actual, axis=-1)
+    total = np.zeros(frames)
+    count = np.zeros(frames)
+    for n in range(commanded_speed.shape[1]):
+        last_change = None
+        for t in range(1, commanded_speed.shape[0]):
+            if commanded_speed[t, n] != commanded_speed[t - 1, n]:
+                last_change = t
+            if last_change is None:
+                continue
+            k = t - last_change
+            if k < frames and alive[t, n]:
+                total[k] += abs(speed[t, n] - commanded_speed[t, n])
+                count[k] += 1
+    with np.errstate(invalid="ignore"):
+        return total / count
