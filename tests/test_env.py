@@ -77,3 +77,21 @@ def test_non_finite_actions_are_refused(env):
     env.control_observation()
     with pytest.raises(ValueError, match="non-finite"):
         env.step(np.full((8, 28), np.nan))
+
+
+def test_gymnasium_wrapper_passes_the_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    from racon.env.gym_env import RaconGymEnv
+
+    env = RaconGymEnv(episode_s=2.0)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    total, steps, done = 0.0, 0, False
+    while not done and steps < 100:
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample() * 0.0)
+        total += reward
+        steps += 1
+        done = terminated or truncated
+    assert done and 0 < total / steps <= 1.0
+    env.close()
