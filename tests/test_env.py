@@ -20,8 +20,10 @@ def test_goal_distance_hand_cases():
 
 
 def test_prior_reward_is_eq5():
-    np.testing.assert_allclose(rewards.prior(np.array([0.0, 0.5, 1.0]), alpha=2.0),
-                               [0.0, -2.0 * np.log(0.5), -2.0 * np.log(1e-4)])
+    np.testing.assert_allclose(
+        rewards.prior(np.array([0.0, 0.5, 1.0]), alpha=2.0),
+        [0.0, -2.0 * np.log(0.5), -2.0 * np.log(1e-4)],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +91,7 @@ def test_gymnasium_wrapper_passes_the_checker():
     obs, _ = env.reset(seed=1)
     total, steps, done = 0.0, 0, False
     while not done and steps < 100:
-        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample() * 0.0)
+        _obs, reward, terminated, truncated, _ = env.step(env.action_space.sample() * 0.0)
         total += reward
         steps += 1
         done = terminated or truncated

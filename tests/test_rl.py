@@ -1,4 +1,4 @@
-"""Learning code: advantage estimation, the discriminator loss, and the real loop on a tiny budget."""
+"""Learning code: advantage estimation, the discriminator loss, the real loop on a tiny budget."""
 
 from __future__ import annotations
 
@@ -57,8 +57,18 @@ def test_training_smoke_run_and_resume(tmp_path):
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert len(rows) == 2 and float(rows[-1]["samples"]) == 2 * 16 * 8
     assert any(name.startswith("events") for name in __import__("os").listdir(run / "tb"))
-    result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--run-dir", str(run), "--resume",
-                                 "--set", "iterations=3"])
+    result = runner.invoke(
+        app,
+        [
+            "train",
+            "configs/train/smoke.yaml",
+            "--run-dir",
+            str(run),
+            "--resume",
+            "--set",
+            "iterations=3",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "resumed" in result.output
     rows = list(csv.DictReader((run / "metrics.csv").open()))
@@ -66,6 +76,8 @@ def test_training_smoke_run_and_resume(tmp_path):
 
 
 def test_bad_override_is_a_clear_error(tmp_path):
-    result = CliRunner().invoke(app, ["train", "configs/train/smoke.yaml", "--set", "env.no_such=1",
-                                      "--run-dir", str(tmp_path)])
+    result = CliRunner().invoke(
+        app,
+        ["train", "configs/train/smoke.yaml", "--set", "env.no_such=1", "--run-dir", str(tmp_path)],
+    )
     assert result.exit_code == 2 and "no setting 'no_such'" in result.output

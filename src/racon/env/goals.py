@@ -15,14 +15,22 @@ import numpy as np
 @dataclass
 class GoalConfig:
     interval_s: tuple[float, float] = (2.0, 6.0)
-    speed_mps: dict = field(default_factory=lambda: {"locomotion": (0.0, 4.0), "cartwheel": (0.0, 2.0)})
+    speed_mps: dict = field(
+        default_factory=lambda: {"locomotion": (0.0, 4.0), "cartwheel": (0.0, 2.0)}
+    )
     default_speed_mps: tuple[float, float] = (0.0, 2.0)  # databases not listed above
     turn_rad: float = np.pi  # new directions within ± this of the current one
     standing_prob: float = 0.1  # share of goals that ask to stand still
 
 
 class GoalSampler:
-    def __init__(self, config: GoalConfig, db_names: list[str], rng: np.random.Generator, n: int | None = None):
+    def __init__(
+        self,
+        config: GoalConfig,
+        db_names: list[str],
+        rng: np.random.Generator,
+        n: int | None = None,
+    ):
         self.cfg = config
         self.rng = rng
         self.db_names = db_names
@@ -44,7 +52,9 @@ class GoalSampler:
     @property
     def velocity(self) -> np.ndarray:
         """(N, 2) commanded world velocity, m/s."""
-        return self.speed[:, None] * np.stack([np.cos(self.direction), np.sin(self.direction)], axis=1)
+        return self.speed[:, None] * np.stack(
+            [np.cos(self.direction), np.sin(self.direction)], axis=1
+        )
 
     def reset(self, idx: np.ndarray, db_index: np.ndarray, reference_velocity: np.ndarray) -> None:
         self._grow(int(idx.max()) + 1 if idx.size else 0)
@@ -61,9 +71,15 @@ class GoalSampler:
 
     def resample(self, idx: np.ndarray) -> None:
         for k in idx:
-            lo, hi = self.cfg.speed_mps.get(self.db_names[self.db_index[k]], self.cfg.default_speed_mps)
-            self.speed[k] = 0.0 if self.rng.random() < self.cfg.standing_prob else self.rng.uniform(lo, hi)
-        self.direction[idx] += self.rng.uniform(-self.cfg.turn_rad, self.cfg.turn_rad, size=idx.size)
+            lo, hi = self.cfg.speed_mps.get(
+                self.db_names[self.db_index[k]], self.cfg.default_speed_mps
+            )
+            self.speed[k] = (
+                0.0 if self.rng.random() < self.cfg.standing_prob else self.rng.uniform(lo, hi)
+            )
+        self.direction[idx] += self.rng.uniform(
+            -self.cfg.turn_rad, self.cfg.turn_rad, size=idx.size
+        )
         self.timer[idx] = self.rng.uniform(*self.cfg.interval_s, size=idx.size)
 
     def set(self, idx: np.ndarray, direction: np.ndarray, speed: np.ndarray) -> None:

@@ -9,6 +9,7 @@ Rewards are the control reward of eq. 3 without the prior (which needs a discrim
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -16,16 +17,25 @@ import numpy as np
 from racon.database import registry
 from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import LocalRetriever
-from racon.rl.train import REF_TERMS, RewardConfig
+from racon.rl.rollout import REF_TERMS
+from racon.rl.train import RewardConfig
 
 
 class RaconGymEnv(gym.Env):
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
-    def __init__(self, databases: tuple[str, ...] = ("locomotion",), episode_s: float = 10.0) -> None:
-        self._cfg = dataclasses.replace(EnvConfig(), num_envs=1, databases=databases,
-                                        database_probs=(1.0,) * len(databases), episode_s=episode_s,
-                                        learnable_retriever=False, threads=1)
+    def __init__(
+        self, databases: tuple[str, ...] = ("locomotion",), episode_s: float = 10.0
+    ) -> None:
+        self._cfg = dataclasses.replace(
+            EnvConfig(),
+            num_envs=1,
+            databases=databases,
+            database_probs=(1.0,) * len(databases),
+            episode_s=episode_s,
+            learnable_retriever=False,
+            threads=1,
+        )
         dbs = {n: registry.load(n) for n in databases}
         self._retriever = LocalRetriever()
         for name, db in dbs.items():

@@ -21,7 +21,7 @@ def heading_inverse(root_quat: np.ndarray) -> np.ndarray:
 
 def local_up(root_quat: np.ndarray) -> np.ndarray:
     """(N, 3) world up seen from the pelvis: its tilt, independent of heading."""
-    return quat.rotate(quat.conjugate(root_quat), np.broadcast_to(UP, root_quat.shape[:-1] + (3,)))
+    return quat.rotate(quat.conjugate(root_quat), np.broadcast_to(UP, (*root_quat.shape[:-1], 3)))
 
 
 def in_heading_frame(root_quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:

@@ -104,7 +104,9 @@ class FrameTable:
 
 
 class RaconEnv:
-    def __init__(self, config: EnvConfig, databases: dict[str, ClipDatabase], retriever, seed: int = 0):
+    def __init__(
+        self, config: EnvConfig, databases: dict[str, ClipDatabase], retriever, seed: int = 0
+    ):
         self.cfg = config
         self.rng = np.random.default_rng(seed)
         self.table = FrameTable([databases[n] for n in config.databases])
@@ -139,7 +141,9 @@ class RaconEnv:
         for k, d in enumerate(self.db_index[idx]):
             db = t.dbs[d]
             clip = self.rng.integers(db.num_clips)
-            frames[k] = t.offsets[d] + db.clip_start[clip] + self.rng.integers(0, db.clip_frames - 3)
+            frames[k] = (
+                t.offsets[d] + db.clip_start[clip] + self.rng.integers(0, db.clip_frames - 3)
+            )
         yaw = self.rng.uniform(-np.pi, np.pi, idx.size)
         start = t.qpos[frames]
         # Only the heading of the target root matters to an alignment.
@@ -160,8 +164,12 @@ class RaconEnv:
 
     def _alignment(self, idx: np.ndarray | slice = slice(None)) -> Alignment:
         rot = self.ref_rot[idx]
-        return Alignment(rotation=rot, delta_yaw=quat.yaw(rot), source=self.ref_source[idx],
-                         target=self.ref_target[idx])
+        return Alignment(
+            rotation=rot,
+            delta_yaw=quat.yaw(rot),
+            source=self.ref_source[idx],
+            target=self.ref_target[idx],
+        )
 
     def reference_state(self, offset: int, idx: np.ndarray | slice = slice(None)):
         """qpos, qvel, body positions of the stitched reference ``offset`` frames ahead."""
@@ -187,8 +195,14 @@ class RaconEnv:
         dyaw = np.angle(np.exp(1j * (self.goals.direction - quat.yaw(root_quat))))
         turn = np.clip(dyaw, -self.cfg.max_turn_per_clip_rad, self.cfg.max_turn_per_clip_rad)
         moving = np.linalg.norm(self.goals.velocity, axis=1) > rewards.STILL_MPS
-        return raw_query(qpos[:, :3], root_quat, qvel[:, :3], self.sim.body_pos, goal_local,
-                         np.where(moving, turn, 0.0))
+        return raw_query(
+            qpos[:, :3],
+            root_quat,
+            qvel[:, :3],
+            self.sim.body_pos,
+            goal_local,
+            np.where(moving, turn, 0.0),
+        )
 
     def character_observation(self) -> np.ndarray:
         return obs.character(self.sim.qpos, self.sim.qvel, self.sim.body_pos)
@@ -212,7 +226,9 @@ class RaconEnv:
         exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
         if self.cfg.learnable_retriever and flags is not None:
             want = flags.astype(bool)
-            weights = np.exp(np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log))
+            weights = np.exp(
+                np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log)
+            )
         else:
             want = self.since_retrieval >= self.cfg.retrieval_interval
             weights = np.ones((n, 24), dtype=np.float32)
@@ -271,12 +287,16 @@ class RaconEnv:
         after = obs.discriminator_state(qpos, qvel, body)
         ahead_qpos, ahead_qvel, ahead_body = self.reference_state(1)
         ahead = obs.discriminator_state(ahead_qpos, ahead_qvel, ahead_body)
-        terms = rewards.reference_terms(qpos, qvel, body, retr_qpos, retr_qvel, retr_body, self.cfg.ref_scales)
+        terms = rewards.reference_terms(
+            qpos, qvel, body, retr_qpos, retr_qvel, retr_body, self.cfg.ref_scales
+        )
         terms["goal"] = rewards.goal(qvel[:, :2], goal_velocity)
         terms["goal_retrieved"] = rewards.goal(retr_qvel[:, :2], goal_velocity)
         lay = layout()
         low = body[:, lay.body_indices(FALL_BODIES), 2].min(axis=1)
-        fell = (low < self.cfg.fall_height_m) | (np.abs(qpos[:, 2] - retr_qpos[:, 2]) > self.cfg.max_ref_height_gap_m)
+        fell = (low < self.cfg.fall_height_m) | (
+            np.abs(qpos[:, 2] - retr_qpos[:, 2]) > self.cfg.max_ref_height_gap_m
+        )
         fell |= ~np.all(np.isfinite(sim.state), axis=1)
         timeout = (self.steps >= self.max_steps) & ~fell
         done = fell | timeout

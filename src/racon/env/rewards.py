@@ -41,7 +41,9 @@ def reference_terms(
 ) -> dict[str, np.ndarray]:
     """The four terms of eq. 2 as exp(-scale * squared error)."""
     height = (qpos[:, 2] - ref_qpos[:, 2]) ** 2
-    tilt = np.sum((local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1)
+    tilt = np.sum(
+        (local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1
+    )
     avel = np.sum((qvel[:, 3:6] - ref_qvel[:, 3:6]) ** 2, axis=1)
     ee = layout().body_indices(END_EFFECTORS)
     ours = in_heading_frame(qpos[:, 3:ROOT_QPOS], body_pos[:, ee] - qpos[:, None, :3])

@@ -27,13 +27,13 @@ def speed_steps(
 ) -> Course:
     """The paper's Fig. 6 experiment: speed steps and direction changes every 4-7 s."""
     rng = np.random.default_rng(seed)
-    steps = int(round(seconds * fps))
+    steps = round(seconds * fps)
     direction = np.zeros((steps, episodes))
     speed = np.zeros((steps, episodes))
     for e in range(episodes):
         t, d = 0, rng.uniform(-np.pi, np.pi)
         while t < steps:
-            hold = int(round(rng.uniform(*hold_s) * fps))
+            hold = round(rng.uniform(*hold_s) * fps)
             s = rng.uniform(*speeds)
             d += rng.uniform(-np.pi / 2, np.pi / 2)
             direction[t : t + hold, e] = d

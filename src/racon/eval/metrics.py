@@ -38,7 +38,7 @@ def error_after_steps(
     """Mean speed error (m/s) as a function of time since the last commanded speed change,
     over ``window_s`` seconds: (window_frames,) with NaN where no sample exists. Frames
     before an episode's first change are not counted (nothing was stepped yet)."""
-    frames = int(round(window_s * fps))
+    frames = round(window_s * fps)
     speed = np.linalg.norm(actual, axis=-1)
     total = np.zeros(frames)
     count = np.zeros(frames)

@@ -14,9 +14,9 @@ def discriminator_loss(
     real = real.detach().requires_grad_(True)
     real_logit = disc(real)
     fake_logit = disc(fake.detach())
-    bce = F.binary_cross_entropy_with_logits(real_logit, torch.ones_like(real_logit)) + F.binary_cross_entropy_with_logits(
-        fake_logit, torch.zeros_like(fake_logit)
-    )
+    bce = F.binary_cross_entropy_with_logits(
+        real_logit, torch.ones_like(real_logit)
+    ) + F.binary_cross_entropy_with_logits(fake_logit, torch.zeros_like(fake_logit))
     grad = torch.autograd.grad(real_logit.sum(), real, create_graph=True)[0]
     penalty = grad.pow(2).sum(-1).mean()
     loss = bce + 0.5 * gp_weight * penalty

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
@@ -10,7 +11,7 @@ from torch import nn
 
 def mlp(sizes: list[int], activation=nn.ReLU) -> nn.Sequential:
     layers: list[nn.Module] = []
-    for a, b in zip(sizes[:-2], sizes[1:-1], strict=True):
+    for a, b in itertools.pairwise(sizes[:-1]):
         layers += [nn.Linear(a, b), activation()]
     layers.append(nn.Linear(sizes[-2], sizes[-1]))
     return nn.Sequential(*layers)
@@ -32,7 +33,9 @@ class Normalizer(nn.Module):
         delta = batch_mean - self.mean
         total = self.count + n
         self.mean += delta * n / total
-        self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
+        self.var = (
+            self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        ) / total
         self.count = total
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -53,7 +56,9 @@ class GaussianPolicy(nn.Module):
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(self.mean(self.norm(obs)), self.log_std.exp())
 
-    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         dist = self.distribution(obs)
         return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1)
 
@@ -61,7 +66,9 @@ class GaussianPolicy(nn.Module):
 class RetrievalPolicy(nn.Module):
     """Per-feature log-weights (Gaussian) and a retrieve flag (Bernoulli) from one trunk."""
 
-    def __init__(self, obs_dim: int, weight_dim: int, hidden: list[int], init_log_std: float) -> None:
+    def __init__(
+        self, obs_dim: int, weight_dim: int, hidden: list[int], init_log_std: float
+    ) -> None:
         super().__init__()
         self.norm = Normalizer(obs_dim)
         self.head = mlp([obs_dim, *hidden, weight_dim + 1])
@@ -85,9 +92,13 @@ class RetrievalPolicy(nn.Module):
         logp = weights.log_prob(w).sum(-1) + flag.log_prob(f)
         return torch.cat([w, f[:, None]], dim=1), logp
 
-    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         weights, flag = self._dists(obs)
-        logp = weights.log_prob(actions[:, : self.weight_dim]).sum(-1) + flag.log_prob(actions[:, -1])
+        logp = weights.log_prob(actions[:, : self.weight_dim]).sum(-1) + flag.log_prob(
+            actions[:, -1]
+        )
         return logp, weights.entropy().sum(-1) + flag.entropy()
 
     def mode(self, obs: torch.Tensor) -> torch.Tensor:

@@ -45,7 +45,9 @@ class PPOConfig:
     target_kl: float = 0.05  # stop the epochs early past this
 
 
-def ppo_update(policy, critic, optimizer, batch: dict[str, torch.Tensor], cfg: PPOConfig) -> dict[str, float]:
+def ppo_update(
+    policy, critic, optimizer, batch: dict[str, torch.Tensor], cfg: PPOConfig
+) -> dict[str, float]:
     """Clipped-surrogate epochs over minibatches of one rollout."""
     n = batch["obs"].shape[0]
     adv = batch["adv"]
@@ -59,10 +61,14 @@ def ppo_update(policy, critic, optimizer, batch: dict[str, torch.Tensor], cfg: P
             mb = perm[start : start + cfg.minibatch]
             logp, entropy = policy.log_prob(batch["obs"][mb], batch["actions"][mb])
             ratio = torch.exp(logp - batch["logp"][mb])
-            surrogate = torch.min(ratio * adv[mb], torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv[mb])
+            surrogate = torch.min(
+                ratio * adv[mb], torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv[mb]
+            )
             value = critic(batch["obs_critic"][mb])
             value_loss = (value - batch["returns"][mb]).pow(2).mean()
-            loss = -surrogate.mean() + cfg.value_coef * value_loss - cfg.entropy_coef * entropy.mean()
+            loss = (
+                -surrogate.mean() + cfg.value_coef * value_loss - cfg.entropy_coef * entropy.mean()
+            )
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             # Clipped separately: the value loss is larger by orders of magnitude early on and

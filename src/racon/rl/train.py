@@ -25,12 +25,11 @@ from racon.database.features import LOCOMOTION_V1
 from racon.env.goals import GoalConfig
 from racon.env.observations import DISC_STATE_DIM
 from racon.env.racon_env import EnvConfig, RaconEnv
+from racon.retrieval.retriever import LocalRetriever
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, gae, ppo_update
-from racon.retrieval.retriever import LocalRetriever
-
-REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc")
+from racon.rl.rollout import REF_TERMS, collect_rollout
 
 
 @dataclass
@@ -80,7 +79,13 @@ class TrainConfig:
 
 # --- configs ------------------------------------------------------------------------------
 
-_NESTED = {"env": EnvConfig, "ppo": PPOConfig, "rewards": RewardConfig, "disc": DiscConfig, "goals": GoalConfig}
+_NESTED = {
+    "env": EnvConfig,
+    "ppo": PPOConfig,
+    "rewards": RewardConfig,
+    "disc": DiscConfig,
+    "goals": GoalConfig,
+}
 
 
 def _from_dict(cls, data: dict):
@@ -137,12 +142,18 @@ class Trainer:
         c_dim = env.control_observation().shape[1]
         self.ctrl = GaussianPolicy(c_dim, env.sim.nu, cfg.policy_hidden, cfg.init_log_std)
         self.ctrl_critic = Critic(c_dim, cfg.critic_hidden)
-        self.retr = RetrievalPolicy(r_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5)
+        self.retr = RetrievalPolicy(
+            r_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5
+        )
         self.retr_critic = Critic(r_dim, cfg.critic_hidden)
         disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
         self.disc = Discriminator(disc_in, cfg.disc.hidden)
-        self.opt_ctrl = torch.optim.Adam([*self.ctrl.parameters(), *self.ctrl_critic.parameters()], lr=cfg.ppo.lr)
-        self.opt_retr = torch.optim.Adam([*self.retr.parameters(), *self.retr_critic.parameters()], lr=cfg.ppo.lr)
+        self.opt_ctrl = torch.optim.Adam(
+            [*self.ctrl.parameters(), *self.ctrl_critic.parameters()], lr=cfg.ppo.lr
+        )
+        self.opt_retr = torch.optim.Adam(
+            [*self.retr.parameters(), *self.retr_critic.parameters()], lr=cfg.ppo.lr
+        )
         self.opt_disc = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc.lr)
         self.iteration = 0
         self.samples = 0
@@ -152,12 +163,20 @@ class Trainer:
     # --- persistence -------------------------------------------------------------------
 
     def modules(self) -> dict[str, torch.nn.Module]:
-        return {"ctrl": self.ctrl, "ctrl_critic": self.ctrl_critic, "retr": self.retr,
-                "retr_critic": self.retr_critic, "disc": self.disc}
+        return {
+            "ctrl": self.ctrl,
+            "ctrl_critic": self.ctrl_critic,
+            "retr": self.retr,
+            "retr_critic": self.retr_critic,
+            "disc": self.disc,
+        }
 
     def save(self, name: str = "last") -> Path:
-        tensors = {f"{m}.{k}": v.detach().contiguous() for m, mod in self.modules().items()
-                   for k, v in mod.state_dict().items()}
+        tensors = {
+            f"{m}.{k}": v.detach().contiguous()
+            for m, mod in self.modules().items()
+            for k, v in mod.state_dict().items()
+        }
         meta = {
             "config": json.dumps(config_to_dict(self.cfg)),
             "feature_layout": json.dumps(LOCOMOTION_V1.to_json()),
@@ -169,7 +188,10 @@ class Trainer:
         tmp = path.with_suffix(".tmp")
         save_file(tensors, str(tmp), metadata=meta)
         tmp.replace(path)
-        opt = {k: o.state_dict() for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))}
+        opt = {
+            k: o.state_dict()
+            for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
+        }
         torch.save(opt, self.run_dir / f"{name}.optim.pt")
         (self.run_dir / "config.json").write_text(json.dumps(config_to_dict(self.cfg), indent=1))
         return path
@@ -179,7 +201,9 @@ class Trainer:
 
         tensors = load_file(str(path))
         for m, mod in self.modules().items():
-            mod.load_state_dict({k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")})
+            mod.load_state_dict(
+                {k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")}
+            )
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata()
         self.iteration = int(meta["iteration"])
@@ -196,46 +220,18 @@ class Trainer:
     # --- one iteration -----------------------------------------------------------------
 
     def collect(self) -> dict:
-        env, cfg = self.env, self.cfg
-        T, N = cfg.horizon, env.n
-        learn_retr = cfg.env.learnable_retriever
-        buf = {k: [] for k in ("obs_r", "act_r", "logp_r", "obs_c", "act_c", "logp_c", "fin_r", "fin_c",
-                               "fell", "done", "fake", "goal", "goal_retrieved", *REF_TERMS, "retrieved")}
-        ended = []
-        reasons = {"fall": 0, "timeout": 0}
-        for _ in range(T):
-            obs_r = env.retrieval_observation()
-            with torch.no_grad():
-                tr = torch.from_numpy(obs_r)
-                act_r, logp_r = self.retr.sample(tr)
-            a_r = act_r.numpy()
-            env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learn_retr else None)
-            obs_c = env.control_observation()
-            with torch.no_grad():
-                dist = self.ctrl.distribution(torch.from_numpy(obs_c))
-                act_c = dist.sample()
-                logp_c = dist.log_prob(act_c).sum(-1)
-            res = env.step(np.clip(act_c.numpy(), -3.0, 3.0))
-            for key, val in (("obs_r", obs_r), ("act_r", a_r), ("logp_r", logp_r.numpy()), ("obs_c", obs_c),
-                             ("act_c", act_c.numpy()), ("logp_c", logp_c.numpy()), ("fin_r", res.final_retrieval_obs),
-                             ("fin_c", res.final_control_obs), ("fell", res.fell), ("done", res.done),
-                             ("fake", res.disc_fake), ("retrieved", res.retrieved)):
-                buf[key].append(val)
-            for term in ("goal", "goal_retrieved", *REF_TERMS):
-                buf[term].append(res.terms[term])
-            ended.extend(res.episode_steps[res.done].tolist())
-            reasons["fall"] += int(res.fell.sum())
-            reasons["timeout"] += int(res.timeout.sum())
-        out = {k: np.stack(v) for k, v in buf.items()}
-        out["episode_lengths"] = ended
-        out["reasons"] = reasons
-        return out
+        return collect_rollout(
+            self.env, self.ctrl, self.retr, self.cfg.horizon, self.cfg.env.learnable_retriever
+        )
 
     def iterate(self) -> dict[str, float]:
-        cfg = self.cfg
         t0 = time.perf_counter()
         roll = self.collect()
-        t_collect = time.perf_counter() - t0
+        return self.learn(roll, t0, time.perf_counter() - t0)
+
+    def learn(self, roll: dict, t0: float, t_collect: float) -> dict[str, float]:
+        """Update both policies and the discriminator from a rollout (one or merged)."""
+        cfg = self.cfg
         T, N = roll["done"].shape
         flat = lambda x: torch.from_numpy(np.ascontiguousarray(x.reshape(T * N, *x.shape[2:])))  # noqa: E731
         fake = flat(roll["fake"]).float()
@@ -248,21 +244,62 @@ class Trainer:
         r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
         # Observation statistics from this rollout, before the update uses them.
-        for mod, key in ((self.ctrl.norm, "obs_c"), (self.ctrl_critic.norm, "obs_c"),
-                         (self.retr.norm, "obs_r"), (self.retr_critic.norm, "obs_r")):
+        for mod, key in (
+            (self.ctrl.norm, "obs_c"),
+            (self.ctrl_critic.norm, "obs_c"),
+            (self.retr.norm, "obs_r"),
+            (self.retr_critic.norm, "obs_r"),
+        ):
             mod.update(flat(roll[key]))
         stats: dict[str, float] = {}
-        parts = [("ctrl", self.ctrl, self.ctrl_critic, self.opt_ctrl, "obs_c", "act_c", "logp_c", "fin_c", r_ctrl)]
+        parts = [
+            (
+                "ctrl",
+                self.ctrl,
+                self.ctrl_critic,
+                self.opt_ctrl,
+                "obs_c",
+                "act_c",
+                "logp_c",
+                "fin_c",
+                r_ctrl,
+            )
+        ]
         if cfg.env.learnable_retriever:
-            parts.append(("retr", self.retr, self.retr_critic, self.opt_retr, "obs_r", "act_r", "logp_r", "fin_r", r_retr))
+            parts.append(
+                (
+                    "retr",
+                    self.retr,
+                    self.retr_critic,
+                    self.opt_retr,
+                    "obs_r",
+                    "act_r",
+                    "logp_r",
+                    "fin_r",
+                    r_retr,
+                )
+            )
         for label, policy, critic, opt, ok, ak, lk, fk, reward in parts:
             with torch.no_grad():
                 values = critic(flat(roll[ok])).numpy().reshape(T, N)
                 next_values = critic(flat(roll[fk])).numpy().reshape(T, N)
-            adv, ret = gae(reward.astype(np.float32), values, next_values, roll["fell"].astype(np.float32),
-                           roll["done"].astype(np.float32), cfg.gamma, cfg.lam)
-            batch = {"obs": flat(roll[ok]), "obs_critic": flat(roll[ok]), "actions": flat(roll[ak]).float(),
-                     "logp": flat(roll[lk]).float(), "adv": flat(adv), "returns": flat(ret)}
+            adv, ret = gae(
+                reward.astype(np.float32),
+                values,
+                next_values,
+                roll["fell"].astype(np.float32),
+                roll["done"].astype(np.float32),
+                cfg.gamma,
+                cfg.lam,
+            )
+            batch = {
+                "obs": flat(roll[ok]),
+                "obs_critic": flat(roll[ok]),
+                "actions": flat(roll[ak]).float(),
+                "logp": flat(roll[lk]).float(),
+                "adv": flat(adv),
+                "returns": flat(ret),
+            }
             for k, v in ppo_update(policy, critic, opt, batch, cfg.ppo).items():
                 stats[f"{label}/{k}"] = v
             stats[f"{label}/reward"] = float(reward.mean())
@@ -281,18 +318,22 @@ class Trainer:
         self.samples += T * N
         self.wall_s += elapsed
         lengths = roll["episode_lengths"]
-        stats.update({
-            "reward/goal": float(roll["goal"].mean()),
-            "reward/goal_retrieved": float(roll["goal_retrieved"].mean()),
-            "reward/prior": float(prior.mean()),
-            **{f"reward/{k}": float(roll[k].mean()) for k in REF_TERMS},
-            "episode/length_s": float(np.mean(lengths) / self.env.sim.config.control_hz) if lengths else float("nan"),
-            "episode/falls": roll["reasons"]["fall"],
-            "episode/timeouts": roll["reasons"]["timeout"],
-            "retrieval/rate": float(roll["retrieved"].mean()),
-            "perf/samples_per_s": T * N / elapsed,
-            "perf/collect_share": t_collect / elapsed,
-        })
+        stats.update(
+            {
+                "reward/goal": float(roll["goal"].mean()),
+                "reward/goal_retrieved": float(roll["goal_retrieved"].mean()),
+                "reward/prior": float(prior.mean()),
+                **{f"reward/{k}": float(roll[k].mean()) for k in REF_TERMS},
+                "episode/length_s": float(np.mean(lengths) / self.env.sim.config.control_hz)
+                if lengths
+                else float("nan"),
+                "episode/falls": roll["reasons"]["fall"],
+                "episode/timeouts": roll["reasons"]["timeout"],
+                "retrieval/rate": float(roll["retrieved"].mean()),
+                "perf/samples_per_s": T * N / elapsed,
+                "perf/collect_share": t_collect / elapsed,
+            }
+        )
         return stats
 
     def _real(self, count: int) -> torch.Tensor:

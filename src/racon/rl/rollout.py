@@ -1,0 +1,82 @@
+"""Acting: one rollout of both policies in a batched environment, as plain arrays.
+
+The same function runs in the trainer's process and in remote rollout workers; a learner
+merges the arrays of several workers along the environment axis (``merge``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from racon.env.racon_env import RaconEnv
+
+REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc")
+STEP_KEYS = (
+    "obs_r",
+    "act_r",
+    "logp_r",
+    "obs_c",
+    "act_c",
+    "logp_c",
+    "fin_r",
+    "fin_c",
+    "fell",
+    "done",
+    "fake",
+    "goal",
+    "goal_retrieved",
+    *REF_TERMS,
+    "retrieved",
+)
+ACTION_CLIP = 3.0
+
+
+@torch.no_grad()
+def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever: bool) -> dict:
+    """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons."""
+    buf: dict[str, list] = {k: [] for k in STEP_KEYS}
+    ended: list[int] = []
+    reasons = {"fall": 0, "timeout": 0}
+    for _ in range(horizon):
+        obs_r = env.retrieval_observation()
+        act_r, logp_r = retr.sample(torch.from_numpy(obs_r))
+        a_r = act_r.numpy()
+        env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
+        obs_c = env.control_observation()
+        dist = ctrl.distribution(torch.from_numpy(obs_c))
+        act_c = dist.sample()
+        logp_c = dist.log_prob(act_c).sum(-1)
+        res = env.step(np.clip(act_c.numpy(), -ACTION_CLIP, ACTION_CLIP))
+        step = {
+            "obs_r": obs_r,
+            "act_r": a_r,
+            "logp_r": logp_r.numpy(),
+            "obs_c": obs_c,
+            "act_c": act_c.numpy(),
+            "logp_c": logp_c.numpy(),
+            "fin_r": res.final_retrieval_obs,
+            "fin_c": res.final_control_obs,
+            "fell": res.fell,
+            "done": res.done,
+            "fake": res.disc_fake,
+            "retrieved": res.retrieved,
+            **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},
+        }
+        for key, value in step.items():
+            buf[key].append(value)
+        ended.extend(res.episode_steps[res.done].tolist())
+        reasons["fall"] += int(res.fell.sum())
+        reasons["timeout"] += int(res.timeout.sum())
+    out = {k: np.stack(v) for k, v in buf.items()}
+    out["episode_lengths"] = ended
+    out["reasons"] = reasons
+    return out
+
+
+def merge(rollouts: list[dict]) -> dict:
+    """Rollouts of several workers (same horizon) as one, concatenated along the env axis."""
+    out = {k: np.concatenate([r[k] for r in rollouts], axis=1) for k in STEP_KEYS}
+    out["episode_lengths"] = [n for r in rollouts for n in r["episode_lengths"]]
+    out["reasons"] = {k: sum(r["reasons"][k] for r in rollouts) for k in ("fall", "timeout")}
+    return out
