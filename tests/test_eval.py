@@ -7,7 +7,7 @@ import pytest
 
 from racon.eval import metrics
 from racon.eval.courses import speed_steps
-from racon.rl.checkpoint import load_policies
+from racon.rl.checkpoint import PolicyLoadError, load_policy
 
 
 def test_velocity_error_counts_only_alive_steps():
@@ -47,5 +47,5 @@ def test_speed_steps_course_is_seeded_and_in_range():
 def test_broken_checkpoint_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable RACon checkpoint"):
-        load_policies(bad)
+    with pytest.raises(PolicyLoadError, match="not a readable safetensors file"):
+        load_policy(bad)

@@ -67,6 +67,19 @@ class StepResult:
     episode_steps: np.ndarray  # (N,) length of the episodes that ended (0 elsewhere)
 
 
+def fallen(
+    body_pos: np.ndarray, qpos: np.ndarray, ref_qpos: np.ndarray, state: np.ndarray, cfg: EnvConfig
+) -> np.ndarray:
+    """(N,) the characters that fell: pelvis, torso or head origin below the fall height,
+    the pelvis too far from the reference's height, or a non-finite physics state."""
+    low = body_pos[:, layout().body_indices(FALL_BODIES), 2].min(axis=1)
+    return (
+        (low < cfg.fall_height_m)
+        | (np.abs(qpos[:, 2] - ref_qpos[:, 2]) > cfg.max_ref_height_gap_m)
+        | ~np.all(np.isfinite(state), axis=1)
+    )
+
+
 class FrameTable:
     """The frames of the training databases concatenated, with per-database offsets."""
 
@@ -151,12 +164,13 @@ class RaconEnv:
         qpos = apply_qpos(align, start[:, None])[:, 0]
         qvel = apply_qvel(align, t.qvel[frames][:, None])[:, 0]
         self.sim.reset(idx, qpos, qvel)
-        self._set_reference(idx, frames, align)
+        self.set_reference(idx, frames, align)
         self.steps[idx] = 0
         self.since_retrieval[idx] = 0
         self.goals.reset(idx, self.db_index[idx], self._reference_velocity(idx))
 
-    def _set_reference(self, idx: np.ndarray, frames: np.ndarray, align: Alignment) -> None:
+    def set_reference(self, idx: np.ndarray, frames: np.ndarray, align: Alignment) -> None:
+        """Characters ``idx`` now follow the database frames ``frames``, moved by ``align``."""
         self.ref_frame[idx] = frames
         self.ref_rot[idx] = align.rotation
         self.ref_source[idx] = align.source
@@ -249,7 +263,7 @@ class RaconEnv:
             frames = self.table.clip_start(d, found.ids[:, 0])
             clip = self.table.qpos[frames]
             align = alignment(clip[:, :3], clip[:, 3:7], qpos[idx, :3], qpos[idx, 3:7])
-            self._set_reference(idx, frames, align)
+            self.set_reference(idx, frames, align)
         self.since_retrieval[want] = 0
         self.since_retrieval[~want] += 1
 
@@ -292,12 +306,7 @@ class RaconEnv:
         )
         terms["goal"] = rewards.goal(qvel[:, :2], goal_velocity)
         terms["goal_retrieved"] = rewards.goal(retr_qvel[:, :2], goal_velocity)
-        lay = layout()
-        low = body[:, lay.body_indices(FALL_BODIES), 2].min(axis=1)
-        fell = (low < self.cfg.fall_height_m) | (
-            np.abs(qpos[:, 2] - retr_qpos[:, 2]) > self.cfg.max_ref_height_gap_m
-        )
-        fell |= ~np.all(np.isfinite(sim.state), axis=1)
+        fell = fallen(body, qpos, retr_qpos, sim.state, self.cfg)
         timeout = (self.steps >= self.max_steps) & ~fell
         done = fell | timeout
         final_r = self.retrieval_observation()

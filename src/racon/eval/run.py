@@ -12,16 +12,14 @@ from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.eval import metrics
 from racon.eval.courses import Course
 from racon.retrieval.retriever import LocalRetriever
-from racon.rl.checkpoint import Policies, act
+from racon.rl.checkpoint import Policy
 
 
-def evaluate(policies: Policies, course: Course, databases: tuple[str, ...], seed: int = 0) -> dict:
+def evaluate(policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0) -> dict:
     """One episode per course column, all in parallel; the first episode of each slot counts."""
     steps, episodes = course.speed.shape
     env_cfg = dataclasses.replace(
-        EnvConfig(
-            **{k: v for k, v in policies.config["env"].items() if k not in ("goals", "ref_scales")}
-        ),
+        EnvConfig(**policy.env_settings),
         num_envs=episodes,
         databases=databases,
         database_probs=(1.0,) * len(databases),
@@ -45,14 +43,11 @@ def evaluate(policies: Policies, course: Course, databases: tuple[str, ...], see
         env.db_index[:] = course.database[t]
         env.goals.set(idx, course.direction[t], course.speed[t])
 
-        def control_obs(weights, flags):
-            env.retrieve(weights, flags)
-            return env.control_observation()
-
         commanded[t] = env.goals.velocity
         actual[t] = env.sim.qvel[:, :2]
         alive_t[t] = alive
-        _, action = act(policies, env.retrieval_observation(), control_obs)
+        env.retrieve(*policy.retrieval_actions(env.retrieval_observation()))
+        action = policy.control_actions(env.control_observation())
         _, ref_qvel, _ = env.reference_state(1)
         reference[t] = ref_qvel[:, :2]
         res = env.step(action)

@@ -1,73 +1,121 @@
-"""Loading trained policies from a checkpoint written by ``Trainer.save``."""
+"""Trained policies loaded from the trainer's checkpoints, acting deterministically (for
+serving and evaluation).
+
+A checkpoint is the safetensors file ``racon.rl.train.Trainer.save`` writes: the weights of
+every module under ``ctrl.``, ``retr.``, ... and the metadata ``config`` (the resolved
+training config, JSON) and ``feature_layout``. The controller and retrieval policies are
+rebuilt from that config and loaded strictly, so a file that does not match (other sizes,
+missing tensors, another feature layout, non-finite weights) is refused with a message and
+whatever was serving keeps serving. Actions are the Gaussian means and the retrieve flag
+is ``p > 0.5`` (no exploration noise at serving time).
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
-from racon.env.observations import CHARACTER_DIM, GOAL_DIM, REFERENCE_DIM
+from racon.database.features import LOCOMOTION_V1
+from racon.env.observations import CONTROL_OBS_DIM, RETRIEVAL_OBS_DIM
 from racon.rl.networks import GaussianPolicy, RetrievalPolicy
+from racon.rl.rollout import ACTION_CLIP
 from racon.sim.humanoid import layout
 
-RETRIEVAL_OBS_DIM = CHARACTER_DIM + GOAL_DIM + 24 + 1
-CONTROL_OBS_DIM = CHARACTER_DIM + GOAL_DIM + REFERENCE_DIM
+# EnvConfig fields that change how the policies' actions are interpreted; a loaded policy
+# brings the values it was trained with.
+ENV_FIELDS = (
+    "action_scale_rad",
+    "learnable_retriever",
+    "retrieval_interval",
+    "max_weight_log",
+    "max_turn_per_clip_rad",
+    "fall_height_m",
+    "max_ref_height_gap_m",
+)
 
 
-@dataclass
-class Policies:
-    config: dict  # the training config, as stored
+class PolicyLoadError(ValueError):
+    """A checkpoint that cannot serve; the message names the file and the reason."""
+
+
+@dataclass(frozen=True)
+class Policy:
     ctrl: GaussianPolicy
     retr: RetrievalPolicy
-    iteration: int
-    samples: int
+    version: str  # "<run name>@<iteration>:<sha256 prefix>"
     path: str
+    env_settings: dict
+    generation: int = 0  # set by the holder when it starts serving
+
+    @torch.inference_mode()
+    def retrieval_actions(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Log-weights (N, 24) and retrieve flags (N,) bool, deterministic."""
+        out = self.retr.mode(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)))
+        out = out.numpy()
+        return out[:, :-1], out[:, -1] > 0.5
+
+    @torch.inference_mode()
+    def control_actions(self, obs: np.ndarray) -> np.ndarray:
+        """PD residual actions (N, 28): the Gaussian mean, clipped like the trainer's."""
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        return np.clip(self.ctrl.mean(self.ctrl.norm(x)).numpy(), -ACTION_CLIP, ACTION_CLIP)
 
 
-def load_policies(path: str | Path) -> Policies:
-    """Both policies of a checkpoint; raises ValueError with the reason if it cannot load."""
+def _module_state(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+
+
+def load_policy(
+    path: str | Path,
+    control_dim: int = CONTROL_OBS_DIM,
+    retrieval_dim: int = RETRIEVAL_OBS_DIM,
+    num_actuators: int | None = None,
+) -> Policy:
+    """Rebuild both policies from a checkpoint, or raise PolicyLoadError."""
     path = Path(path)
+    num_actuators = num_actuators or layout().num_dofs
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
         tensors = load_file(str(path))
-        config = json.loads(meta["config"])
-        layout_meta = json.loads(meta["feature_layout"])
-    except (OSError, KeyError, ValueError, RuntimeError, SafetensorError) as exc:
-        raise ValueError(f"{path}: not a readable RACon checkpoint ({exc})") from exc
-    if layout_meta.get("width") != 24:
-        raise ValueError(f"{path}: feature layout {layout_meta.get('name')} is not supported")
-    hidden = config["policy_hidden"]
-    ctrl = GaussianPolicy(CONTROL_OBS_DIM, layout().num_dofs, hidden, config["init_log_std"])
-    retr = RetrievalPolicy(RETRIEVAL_OBS_DIM, 24, hidden, config["init_log_std"])
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise PolicyLoadError(f"{path}: not a readable safetensors file ({exc})") from exc
     try:
-        ctrl.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("ctrl.")})
-        retr.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("retr.")})
-    except RuntimeError as exc:
-        raise ValueError(f"{path}: weights do not match the networks ({exc})") from exc
+        cfg = json.loads(meta["config"])
+        stored_layout = json.loads(meta.get("feature_layout", "null"))
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise PolicyLoadError(f"{path}: no training config in the metadata ({exc})") from exc
+    if not stored_layout or stored_layout.get("name") != LOCOMOTION_V1.name:
+        raise PolicyLoadError(
+            f"{path}: trained with feature layout {stored_layout and stored_layout.get('name')!r}, "
+            f"this controller queries '{LOCOMOTION_V1.name}'"
+        )
+    try:
+        hidden = [int(h) for h in cfg["policy_hidden"]]
+        log_std = float(cfg["init_log_std"])
+        env = cfg.get("env", {})
+        ctrl = GaussianPolicy(control_dim, num_actuators, hidden, log_std)
+        retr = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, hidden, log_std + 0.5)
+        ctrl.load_state_dict(_module_state(tensors, "ctrl"), strict=True)
+        retr.load_state_dict(_module_state(tensors, "retr"), strict=True)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise PolicyLoadError(f"{path}: does not fit this controller ({exc})") from exc
+    for name, mod in (("ctrl", ctrl), ("retr", retr)):
+        for key, value in mod.state_dict().items():
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                raise PolicyLoadError(f"{path}: {name}.{key} holds NaN or infinite values")
     ctrl.eval()
     retr.eval()
-    return Policies(
-        config=config,
-        ctrl=ctrl,
-        retr=retr,
-        iteration=int(meta.get("iteration", 0)),
-        samples=int(meta.get("samples", 0)),
-        path=str(path),
-    )
-
-
-@torch.no_grad()
-def act(policies: Policies, retrieval_obs, control_obs_fn):
-    """Deterministic actions: the retrieval mode, then the controller's mean on the result.
-
-    ``control_obs_fn(weights, flags)`` applies the retrieval and returns the control obs.
-    """
-    r = policies.retr.mode(torch.as_tensor(retrieval_obs)).numpy()
-    obs_c = control_obs_fn(r[:, :-1], r[:, -1] > 0.5)
-    mean = policies.ctrl.mean(policies.ctrl.norm(torch.as_tensor(obs_c))).numpy()
-    return r, mean
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
+    version = f"{cfg.get('name', path.parent.name)}@{meta.get('iteration', '?')}:{digest}"
+    settings = {k: env[k] for k in ENV_FIELDS if k in env}
+    return Policy(ctrl=ctrl, retr=retr, version=version, path=str(path), env_settings=settings)

@@ -1,0 +1,193 @@
+"""The controller process: databases, a retriever, the batched controller, its 30 Hz clock
+and the gRPC server (with health and reflection), plus Prometheus metrics.
+
+Start-up order: load the databases (search path), connect to the retriever service (or
+build an in-process one), build the controller, load the checkpoint if there is one,
+start the clock, listen; health turns SERVING once all of that is done. SIGTERM or SIGINT:
+health turns NOT_SERVING, no new sessions, the clock stops, every stream ends with OK,
+then the server stops.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import threading
+from dataclasses import dataclass, field
+
+import torch
+
+from racon.api.controller_service import SERVICE_NAME, ControllerService
+from racon.api.v1 import controller_pb2_grpc
+from racon.database import registry
+from racon.database.clipdb import DatabaseError
+from racon.runtime.grpc_server import GrpcServer, start_grpc_server
+from racon.serving.controller import Controller, ControllerConfig
+from racon.serving.hub import ControllerHub
+from racon.serving.metrics import ControllerMetrics
+from racon.serving.settings import ControllerSettings
+
+log = logging.getLogger(__name__)
+
+
+def connect_retriever(settings: ControllerSettings, databases: dict):
+    """The retriever service at ``retriever_address``, or an in-process LocalRetriever."""
+    if settings.retriever_address:
+        from racon.api.client import GrpcRetriever
+
+        remote = GrpcRetriever(settings.retriever_address, timeout_s=settings.retriever_timeout_s)
+        remote.wait_ready(timeout_s=30.0)
+        served = {d["name"] for d in remote.databases()}
+        missing = [n for n in databases if n not in served]
+        if missing:
+            log.warning(
+                "the retriever at %s does not serve %s: not offered to clients",
+                settings.retriever_address,
+                ", ".join(missing),
+            )
+            for name in missing:
+                databases.pop(name)
+        return remote, settings.retriever_address
+    from racon.retrieval.retriever import LocalRetriever
+
+    local = LocalRetriever()
+    for name, db in databases.items():
+        local.register(name, db)
+    return local, "in-process"
+
+
+def load_databases(names: list[str]) -> dict:
+    out = {}
+    for name in names:
+        try:
+            out[name] = registry.load(name)
+        except DatabaseError as exc:
+            log.warning("database %s not served: %s", name, exc)
+    if not out:
+        raise DatabaseError(f"none of the databases {', '.join(names)} could be loaded")
+    return out
+
+
+@dataclass
+class ControllerProcess:
+    settings: ControllerSettings
+    metrics: ControllerMetrics = field(default_factory=ControllerMetrics)
+    controller: Controller | None = None
+    hub: ControllerHub | None = None
+    grpc: GrpcServer | None = None
+    port: int = 0
+    metrics_port: int = 0
+    retriever_description: str = ""
+    _retriever: object = None
+    _http: object = None
+
+    async def start(self) -> ControllerProcess:
+        s = self.settings
+        torch.set_num_threads(s.torch_threads)
+        databases = await asyncio.to_thread(load_databases, s.databases)
+        self._retriever, self.retriever_description = await asyncio.to_thread(
+            connect_retriever, s, databases
+        )
+        config = ControllerConfig(
+            slots=s.slots,
+            threads=s.threads,
+            max_speed_mps=s.max_speed_mps,
+            max_impulse_mps=s.max_impulse_mps,
+            seed=s.seed,
+        )
+        self.controller = await asyncio.to_thread(Controller, databases, self._retriever, config)
+        self.hub = ControllerHub(self.controller, self.metrics, s.first_goal_timeout_s)
+        if s.checkpoint is not None:
+            if s.checkpoint.exists():
+                with contextlib.suppress(Exception):  # logged; kinematic until one loads
+                    await self.hub.load_policy(s.checkpoint)
+            if s.checkpoint_poll_s > 0:
+                self.hub.watch_checkpoint(s.checkpoint, s.checkpoint_poll_s)
+        service = ControllerService(self.hub, self.retriever_description)
+        self.grpc = await start_grpc_server(
+            [(controller_pb2_grpc.add_ControllerServiceServicer_to_server, service)],
+            [SERVICE_NAME],
+            s.host,
+            s.port,
+        )
+        self.port = self.grpc.port
+        if s.metrics_port is not None:
+            from prometheus_client import start_http_server
+
+            self._http, _ = start_http_server(
+                s.metrics_port, s.host, registry=self.metrics.registry
+            )
+            self.metrics_port = self._http.server_address[1]
+        await self.hub.start()
+        await self.grpc.set_serving(True)
+        log.info(
+            "controller serving %s (%s mode, %d slots, retriever %s): gRPC %s:%d, metrics %s",
+            ", ".join(self.controller.database_names),
+            self.controller.mode,
+            s.slots,
+            self.retriever_description,
+            s.host,
+            self.port,
+            f"http://{s.host}:{self.metrics_port}/metrics" if self._http else "off",
+        )
+        return self
+
+    async def stop(self) -> None:
+        if self.grpc is not None:
+            await self.grpc.set_serving(False)
+        if self.hub is not None:
+            await self.hub.stop()  # streams end with OK here
+        if self.grpc is not None:
+            await self.grpc.stop()
+        if self._http is not None:
+            self._http.shutdown()
+            self._http.server_close()
+        if self.controller is not None:
+            self.controller.close_all()
+        close = getattr(self._retriever, "close", None)
+        if close is not None:
+            close()
+
+    async def serve_forever(self) -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await self.start()
+        try:
+            await stop.wait()
+        finally:
+            log.info("stopping: NOT_SERVING, ending streams")
+            await self.stop()
+
+
+class ThreadedController:
+    """A controller process on a private event loop in a background thread (tests, benchmarks)."""
+
+    def __init__(self, settings: ControllerSettings):
+        self.settings = settings
+        self.loop = asyncio.new_event_loop()
+        self.process = ControllerProcess(settings)
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+
+    def call(self, coro, timeout: float = 60.0):
+        """Run a coroutine on the server's loop and wait for its result."""
+        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout=timeout)
+
+    def __enter__(self) -> ControllerProcess:
+        self._thread.start()
+        try:
+            self.call(self.process.start(), timeout=120)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self.process
+
+    def __exit__(self, *exc) -> None:
+        with contextlib.suppress(Exception):
+            self.call(self.process.stop(), timeout=30)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(timeout=10)
+        self.loop.close()

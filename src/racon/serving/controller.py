@@ -1,0 +1,440 @@
+"""The controller: N character slots in one batched simulation, stepped together.
+
+:class:`Controller` is synchronous and free of I/O: sessions are opened and closed from
+any thread (they take effect at the next step), and :meth:`Controller.tick` advances every
+active character by one 30 Hz control step and returns one frame per session. The async
+clock that calls it and the streams that carry the frames live in ``racon.serving.hub``.
+
+One step is the training environment's step (``racon.env.racon_env.RaconEnv``, reused,
+not copied): the goals of all sessions are written into the environment's goal arrays,
+the raw queries of every character that retrieves go to the retriever as one batch per
+database (``RaconEnv.retrieve``), the retrieved clips are stitched onto the characters,
+and then either
+
+- physics mode (a trained policy is loaded): the retrieval policy picks the weights and
+  the retrieve flag, the control policy the PD targets, and MuJoCo steps every slot at
+  once (``BatchSim``, ``mujoco.rollout``); a character that falls is put back on a
+  reference pose (reference state initialisation) where it fell; or
+- kinematic mode (no policy yet): the character is set to the stitched reference, no
+  physics; the fixed retriever (unit weights, every ``retrieval_interval`` steps) picks clips.
+
+Slots without a session are parked: they never retrieve and are put back on their parked
+pose after each physics step, so they cost a little simulation and nothing else.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from racon.database.clipdb import ClipDatabase
+from racon.env.racon_env import EnvConfig, RaconEnv, fallen
+from racon.motion import quat
+from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
+from racon.rl.checkpoint import ENV_FIELDS, Policy, load_policy
+from racon.serving.goals import Goal, GoalInput, GoalLimits, resolve
+from racon.serving.session import Frame, ReferenceView, Session
+from racon.sim.humanoid import layout
+
+KINEMATIC = "kinematic"
+PHYSICS = "physics"
+
+
+class NoFreeSlot(RuntimeError):
+    """Every character slot is taken."""
+
+
+class ShuttingDown(RuntimeError):
+    """The controller no longer opens sessions."""
+
+
+@dataclass(frozen=True)
+class TickResult:
+    frames: list[tuple[Session, Frame]]
+    tick: int
+    mode: str
+    active: int
+    retrievals: int
+    falls: int
+    step_s: float  # compute time of the step
+    retrieval_error: str | None = None
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    slots: int = 64
+    threads: int = 2  # mujoco.rollout threads
+    max_speed_mps: float = 5.0
+    max_impulse_mps: float = 3.0
+    seed: int = 0
+
+
+class Controller:
+    def __init__(
+        self,
+        databases: dict[str, ClipDatabase],
+        retriever,
+        config: ControllerConfig = ControllerConfig(),
+    ) -> None:
+        if not databases:
+            raise ValueError("the controller needs at least one database")
+        names = tuple(databases)
+        self.config = config
+        env_cfg = EnvConfig(
+            num_envs=config.slots,
+            databases=names,
+            database_probs=(1.0,) * len(names),
+            threads=config.threads,
+        )
+        self.env = RaconEnv(env_cfg, databases, retriever, seed=config.seed)
+        self.retriever = retriever
+        self.rng = np.random.default_rng(config.seed + 7)
+        goals = env_cfg.goals
+        self.limits = GoalLimits(
+            databases=names,
+            max_speed_mps=config.max_speed_mps,
+            max_impulse_mps=config.max_impulse_mps,
+            top_speed_mps={
+                n: float(goals.speed_mps.get(n, goals.default_speed_mps)[1]) for n in names
+            },
+            default_top_speed_mps=float(goals.default_speed_mps[1]),
+        )
+        self._base_env = {k: getattr(env_cfg, k) for k in ENV_FIELDS}
+        self.control_hz = self.env.sim.config.control_hz
+        n = config.slots
+        self.capacity = n
+        self.control_dim = self.env.control_observation().shape[1]
+        self.retrieval_dim = self.env.retrieval_observation().shape[1]
+        self.policy: Policy | None = None  # replaced whole; a step reads it once
+        self.generation = 0
+        self.checkpoint_path = ""
+        self.last_policy_error = ""
+        self._applied: Policy | None = None
+        self._lock = threading.Lock()
+        self._load_lock = threading.Lock()
+        self._free = list(range(n - 1, -1, -1))
+        self._opening: list[Session] = []
+        self._closing: list[Session] = []
+        self._sessions: dict[int, Session] = {}
+        self._shutting_down = False
+        self.active = np.zeros(n, dtype=bool)
+        self.tick_count = 0
+        # Which clip of which database each table frame starts (-1: not a clip start).
+        table = self.env.table
+        self._clip_of_frame = np.full(table.qpos.shape[0], -1, dtype=np.int64)
+        for d, db in enumerate(table.dbs):
+            self._clip_of_frame[table.clip_start(d, np.arange(db.num_clips))] = np.arange(
+                db.num_clips
+            )
+        self._db_of_frame = np.repeat(
+            np.arange(len(table.dbs)), [db.qpos.shape[0] for db in table.dbs]
+        )
+        self.ref_clip = np.zeros(n, dtype=np.int64)
+        self.ref_start = np.zeros(n, dtype=np.int64)
+        # Park every slot on the first clip of the first database.
+        every = np.arange(n)
+        self._spawn(every, np.zeros(n, dtype=np.int64), np.zeros((n, 3)), np.zeros(n), clip=0)
+        self._parked_state = self.env.sim.state.copy()
+        self._parked_frame = self.env.ref_frame.copy()
+
+    # --- sessions (any thread) -----------------------------------------------------------
+
+    @property
+    def database_names(self) -> tuple[str, ...]:
+        return self.limits.databases
+
+    @property
+    def mode(self) -> str:
+        return KINEMATIC if self.policy is None else PHYSICS
+
+    @property
+    def sessions(self) -> int:
+        with self._lock:
+            return len(self._sessions) + len(self._opening) - len(self._closing)
+
+    def open(self, inp: GoalInput) -> Session:
+        """A session for a first goal (GoalError if it is bad); it starts at the next step."""
+        goal, impulse = resolve(inp, None, self.limits)
+        with self._lock:
+            if self._shutting_down:
+                raise ShuttingDown("the controller is shutting down")
+            if not self._free:
+                raise NoFreeSlot(f"all {self.capacity} character slots are taken")
+            session = Session(uuid.uuid4().hex[:12], self._free.pop(), goal, self.limits)
+            self._opening.append(session)
+        if impulse is not None:
+            session.push(impulse)
+        return session
+
+    def close(self, session: Session) -> None:
+        """End a session; its slot is parked at the next step."""
+        with self._lock:
+            if session in self._opening:
+                self._opening.remove(session)
+                self._free.append(session.slot)
+            elif self._sessions.get(session.slot) is session and session not in self._closing:
+                self._closing.append(session)
+
+    def shut_down(self) -> None:
+        """Open no more sessions (those running go on until their streams end)."""
+        with self._lock:
+            self._shutting_down = True
+
+    # --- policies (any thread) -----------------------------------------------------------
+
+    def load_checkpoint(self, path: str | Path) -> Policy:
+        """Load and swap in a checkpoint; on any failure the serving policy stays."""
+        with self._load_lock:
+            try:
+                policy = load_policy(path, self.control_dim, self.retrieval_dim, self.env.sim.nu)
+            except Exception as exc:
+                self.last_policy_error = str(exc)
+                raise
+            self.generation += 1
+            policy = replace(policy, generation=self.generation)
+            self.policy = policy
+            self.checkpoint_path = str(path)
+            self.last_policy_error = ""
+            return policy
+
+    def _apply_policy_settings(self, policy: Policy | None) -> None:
+        if policy is self._applied:
+            return
+        extra = policy.env_settings if policy is not None else {}
+        for key, base in self._base_env.items():
+            setattr(self.env.cfg, key, type(base)(extra.get(key, base)))
+        self._applied = policy
+
+    # --- the step (one thread) -----------------------------------------------------------
+
+    def _spawn(
+        self,
+        idx: np.ndarray,
+        db_index: np.ndarray,
+        root_pos: np.ndarray,
+        heading: np.ndarray,
+        clip: int | None = None,
+    ) -> None:
+        """Reference state initialisation: slots ``idx`` start on a clip of their database,
+        moved to ``root_pos`` (horizontal part) facing ``heading``; they retrieve next step."""
+        if idx.size == 0:
+            return
+        env, table = self.env, self.env.table
+        clips = [
+            clip if clip is not None else int(self.rng.integers(table.dbs[d].num_clips))
+            for d in db_index
+        ]
+        pairs = zip(db_index, clips, strict=True)
+        frames = np.array([table.clip_start(d, np.array([c]))[0] for d, c in pairs])
+        start = table.qpos[frames]
+        align = alignment(start[:, :3], start[:, 3:7], root_pos, quat.from_yaw(heading))
+        qpos = apply_qpos(align, start[:, None])[:, 0]
+        qvel = apply_qvel(align, table.qvel[frames][:, None])[:, 0]
+        env.sim.reset(idx, qpos, qvel)
+        env.set_reference(idx, frames, align)
+        env.db_index[idx] = db_index
+        env.steps[idx] = 0
+        env.since_retrieval[idx] = 0
+        self.ref_clip[idx] = self._clip_of_frame[frames]
+        self.ref_start[idx] = frames
+
+    def _admit(self) -> None:
+        with self._lock:
+            opening, closing = self._opening, self._closing
+            self._opening, self._closing = [], []
+        sim = self.env.sim
+        for s in closing:
+            del self._sessions[s.slot]
+            self.active[s.slot] = False
+            sim.state[s.slot] = self._parked_state[s.slot]
+            sim.update_kinematics(np.array([s.slot]))
+            self.env.ref_frame[s.slot] = self._parked_frame[s.slot]
+            with self._lock:
+                self._free.append(s.slot)
+        for s in opening:
+            self._sessions[s.slot] = s
+            self.active[s.slot] = True
+            s.start_tick = self.tick_count
+            db = np.array([self.database_names.index(s.goal.database)])
+            self._spawn(np.array([s.slot]), db, np.zeros((1, 3)), np.array([s.goal.direction_rad]))
+
+    def tick(
+        self, scheduled_monotonic_s: float | None = None, scheduled_unix_s: float | None = None
+    ) -> TickResult:
+        """Advance every active character by one control step; one frame per session."""
+        t0 = time.perf_counter()
+        if scheduled_monotonic_s is None:
+            scheduled_monotonic_s = time.monotonic()
+        if scheduled_unix_s is None:
+            scheduled_unix_s = time.time()
+        env, sim = self.env, self.env.sim
+        self._admit()
+        policy = self.policy
+        self._apply_policy_settings(policy)
+        mode = KINEMATIC if policy is None else PHYSICS
+        idx = np.flatnonzero(self.active)
+        sessions = [self._sessions[i] for i in idx]
+        goals: list[Goal] = [s.goal for s in sessions]
+        names = self.database_names
+        if idx.size:
+            env.goals.set(
+                idx,
+                np.array([g.direction_rad for g in goals]),
+                np.array([g.speed_mps for g in goals]),
+            )
+            env.db_index[idx] = [names.index(g.database) for g in goals]
+        parked = ~self.active
+        env.steps[parked] = 1  # parked slots never retrieve
+        env.since_retrieval[parked] = -(10**9)
+        if mode == PHYSICS:
+            for k, s in zip(idx, sessions, strict=True):
+                dv = s.take_impulse()
+                if dv is not None:
+                    sim.qvel[k, :3] += dv
+        else:
+            for s in sessions:
+                s.take_impulse()  # no physics to push
+
+        # Retrieval half-step: all queries of this step, one batch per database.
+        retrieval_error = None
+        try:
+            if mode == PHYSICS:
+                log_w, flags = policy.retrieval_actions(env.retrieval_observation())
+                env.retrieve(log_w, flags & self.active)
+            else:
+                env.retrieve(None, None)
+        except Exception as exc:  # a retriever that fails must not stop the characters
+            retrieval_error = f"{type(exc).__name__}: {exc}"
+            env.retrieved[:] = False
+        retrieved = env.retrieved & self.active
+        new = np.flatnonzero(retrieved)
+        self.ref_clip[new] = self._clip_of_frame[env.ref_frame[new]]
+        self.ref_start[new] = env.ref_frame[new]
+
+        # Control half-step.
+        table = env.table
+        can_step = env.ref_frame[idx] + 2 < table.motion_end[env.ref_frame[idx]]
+        fell = np.zeros(idx.size, dtype=bool)
+        ref_qpos = np.zeros((idx.size, sim.nq))
+        if mode == PHYSICS:
+            actions = policy.control_actions(env.control_observation())
+            actions[~np.isfinite(actions).all(axis=1)] = 0.0
+            sim.step(env.pd_targets(actions))
+            sim.state[parked] = self._parked_state[parked]
+            env.ref_frame[idx[can_step]] += 1
+            env.steps[idx] += 1
+            if idx.size:
+                ref_qpos = env.reference_state(0, idx)[0]
+                qpos = sim.qpos[idx]
+                fell = fallen(sim.body_pos[idx], qpos, ref_qpos, sim.state[idx], env.cfg)
+                down = idx[fell]
+                if down.size:
+                    where = np.nan_to_num(sim.qpos[down, :3], nan=0.0, posinf=0.0, neginf=0.0)
+                    heading = np.nan_to_num(quat.yaw(np.nan_to_num(sim.qpos[down, 3:7], nan=1.0)))
+                    self._spawn(down, env.db_index[down], where, heading)
+                    ref_qpos[fell] = env.reference_state(0, down)[0]
+        elif idx.size:
+            env.ref_frame[idx[can_step]] += 1
+            env.steps[idx] += 1
+            ref_qpos, ref_qvel, _ = env.reference_state(0, idx)
+            sim.reset(idx, ref_qpos, ref_qvel)
+
+        frames = self._frames(
+            idx,
+            sessions,
+            goals,
+            mode,
+            policy,
+            fell,
+            retrieved,
+            ref_qpos,
+            scheduled_monotonic_s,
+            scheduled_unix_s,
+        )
+        result = TickResult(
+            frames=frames,
+            tick=self.tick_count,
+            mode=mode,
+            active=int(idx.size),
+            retrievals=int(retrieved.sum()),
+            falls=int(fell.sum()),
+            step_s=time.perf_counter() - t0,
+            retrieval_error=retrieval_error,
+        )
+        self.tick_count += 1
+        return result
+
+    def _frames(
+        self, idx, sessions, goals, mode, policy, fell, retrieved, ref_qpos, sched_mono, sched_unix
+    ):
+        if idx.size == 0:
+            return []
+        env, sim = self.env, self.env.sim
+        qpos, qvel, body = sim.qpos[idx], sim.qvel[idx], sim.body_pos[idx].copy()
+        heading = quat.yaw(qpos[:, 3:7]).tolist()
+        speed = np.nan_to_num(np.linalg.norm(qvel[:, :2], axis=1)).tolist()
+        weights = env.last_weights[idx]
+        names = self.database_names
+        ref_db = [names[d] for d in self._db_of_frame[self.ref_start[idx]]]
+        clip = self.ref_clip[idx].tolist()
+        in_clip = (env.ref_frame[idx] - self.ref_start[idx]).tolist()
+        was_retrieved = retrieved[idx].tolist()
+        respawned = fell.tolist()
+        version = policy.version if policy is not None else KINEMATIC
+        generation = policy.generation if policy is not None else 0
+        tick, hz = self.tick_count, self.control_hz
+        return [
+            (
+                s,
+                Frame(
+                    session_id=s.id,
+                    tick=tick,
+                    sim_time_s=(tick - s.start_tick + 1) / hz,
+                    scheduled_unix_s=sched_unix,
+                    scheduled_monotonic_s=sched_mono,
+                    mode=mode,
+                    policy_version=version,
+                    policy_generation=generation,
+                    qpos=qpos[k],
+                    qvel=qvel[k],
+                    body_pos=body[k],
+                    heading_rad=heading[k],
+                    speed_mps=speed[k],
+                    reference=ReferenceView(ref_db[k], clip[k], in_clip[k], ref_qpos[k]),
+                    retrieved=was_retrieved[k],
+                    weights=weights[k],
+                    goal=goals[k],
+                    respawned=respawned[k],
+                ),
+            )
+            for k, s in enumerate(sessions)
+        ]
+
+    # --- status --------------------------------------------------------------------------
+
+    def status(self) -> dict:
+        policy = self.policy
+        return {
+            "mode": self.mode,
+            "policy_version": policy.version if policy else KINEMATIC,
+            "policy_generation": policy.generation if policy else 0,
+            "checkpoint_path": self.checkpoint_path,
+            "last_policy_error": self.last_policy_error,
+            "sessions": self.sessions,
+            "capacity": self.capacity,
+            "databases": list(self.database_names),
+            "joint_names": list(layout().joint_names),
+            "body_names": list(layout().body_names),
+            "control_hz": self.control_hz,
+            "tick": self.tick_count,
+            "max_speed_mps": self.limits.max_speed_mps,
+            "max_impulse_mps": self.limits.max_impulse_mps,
+        }
+
+    def close_all(self) -> None:
+        self.env.close()

@@ -1,0 +1,218 @@
+"""The controller's 30 Hz clock and its streams, on one asyncio loop (no gRPC here).
+
+:class:`ControllerHub` runs the clock: at each scheduled time it runs one
+:meth:`Controller.tick` on a dedicated worker thread (MuJoCo and torch release the GIL, so
+the loop keeps serving streams meanwhile) and publishes the frames into the sessions.
+The schedule is fixed (``t0 + k / 30``); a step that starts late is measured, and when the
+clock falls more than a period behind the missed steps are skipped, not bunched.
+
+:meth:`ControllerHub.drive` is a stream: an async generator around one
+:class:`~racon.serving.session.Session`. It opens the session with the first goal, applies
+later goals as they arrive (a bad one becomes an error event on this stream), and yields
+whatever the session's mailbox holds: the latest frame only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from racon.rl.checkpoint import Policy
+from racon.serving.controller import Controller, ShuttingDown
+from racon.serving.goals import GoalError, GoalInput
+from racon.serving.metrics import ControllerMetrics
+from racon.serving.session import ErrorEvent, Frame, Session
+
+log = logging.getLogger(__name__)
+
+
+class ControllerHub:
+    def __init__(
+        self,
+        controller: Controller,
+        metrics: ControllerMetrics | None = None,
+        first_goal_timeout_s: float = 10.0,
+    ) -> None:
+        self.controller = controller
+        self.metrics = metrics or ControllerMetrics()
+        self.first_goal_timeout_s = first_goal_timeout_s
+        self.period_s = 1.0 / controller.control_hz
+        self._executor = ThreadPoolExecutor(1, thread_name_prefix="racon-step")
+        self._wakers: dict[str, asyncio.Event] = {}
+        self._stopped = False
+        self._task: asyncio.Task | None = None
+        self._watch_task: asyncio.Task | None = None
+        self.last_result = None
+
+    # --- the clock -----------------------------------------------------------------------
+
+    async def start(self) -> None:
+        self._task = asyncio.create_task(self._run(), name="racon-controller-clock")
+
+    async def stop(self) -> None:
+        """Open no more sessions, stop the clock, end every stream cleanly."""
+        self._stopped = True
+        self.controller.shut_down()
+        for task in (self._task, self._watch_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        for event in self._wakers.values():
+            event.set()
+        self._executor.shutdown(wait=True)
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        m, period = self.metrics, self.period_s
+        unix_offset = time.time() - time.monotonic()
+        due = time.monotonic()
+        while not self._stopped:
+            delay = due - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            m.tick_lateness_seconds.observe(max(0.0, time.monotonic() - due))
+            try:
+                result = await loop.run_in_executor(
+                    self._executor, self.controller.tick, due, due + unix_offset
+                )
+            except Exception:
+                log.exception("control step failed")
+            else:
+                self._publish(result)
+            due += period
+            behind = time.monotonic() - due
+            if behind > period:
+                skipped = int(behind // period)
+                due += skipped * period
+                m.ticks_skipped.inc(skipped)
+
+    def _publish(self, result) -> None:
+        m = self.metrics
+        self.last_result = result
+        dropped = 0
+        for session, frame in result.frames:
+            before = session.frames_dropped
+            session.publish(frame)
+            dropped += session.frames_dropped - before
+            waker = self._wakers.get(session.id)
+            if waker is not None:
+                waker.set()
+        if dropped:
+            m.frames_dropped.inc(dropped)
+        m.step_seconds.observe(result.step_s)
+        m.sessions.set(result.active)
+        m.retrievals.inc(result.retrievals)
+        m.falls.inc(result.falls)
+        if result.retrieval_error:
+            m.retrieval_errors.inc()
+            log.warning("retrieval failed: %s", result.retrieval_error)
+
+    # --- policies ------------------------------------------------------------------------
+
+    async def load_policy(self, path: str | Path) -> Policy:
+        """Load a checkpoint off the loop; streams go on; a failure keeps the old policy."""
+        try:
+            policy = await asyncio.to_thread(self.controller.load_checkpoint, path)
+        except Exception as exc:
+            self.metrics.policy_loads.labels("failed").inc()
+            log.warning(
+                "checkpoint %s not loaded, still serving %s: %s",
+                path,
+                self.controller.status()["policy_version"],
+                exc,
+            )
+            raise
+        self.metrics.policy_loads.labels("loaded").inc()
+        self.metrics.policy_generation.set(policy.generation)
+        log.info("serving policy %s (generation %d)", policy.version, policy.generation)
+        return policy
+
+    def watch_checkpoint(self, path: Path, poll_s: float) -> None:
+        """Load ``path`` whenever it changes (the trainer replaces it atomically)."""
+        self._watch_task = asyncio.create_task(self._watch(Path(path), poll_s))
+
+    async def _watch(self, path: Path, poll_s: float) -> None:
+        seen = None
+        while not self._stopped:
+            try:
+                st = path.stat()
+                stamp = (st.st_mtime_ns, st.st_size)
+            except OSError:
+                stamp = None
+            if stamp is not None and stamp != seen:
+                seen = stamp
+                with contextlib.suppress(Exception):
+                    await self.load_policy(path)
+            await asyncio.sleep(poll_s)
+
+    # --- streams -------------------------------------------------------------------------
+
+    async def drive(self, goals: AsyncIterator[GoalInput]) -> AsyncIterator[Frame | ErrorEvent]:
+        """One character: goals in, frames and error events out.
+
+        Raises GoalError for a bad (or missing) first goal, NoFreeSlot when the controller
+        is full and ShuttingDown after :meth:`stop`; a bad later goal is yielded as an
+        ErrorEvent. The stream ends when the hub stops or the consumer closes it.
+        """
+        if self._stopped:
+            raise ShuttingDown("the controller is shutting down")
+        it = goals.__aiter__()
+        try:
+            first = await asyncio.wait_for(anext(it), self.first_goal_timeout_s)
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            raise GoalError(f"no first goal within {self.first_goal_timeout_s:g} s") from None
+        try:
+            session = self.controller.open(first)
+        except GoalError as exc:
+            self.metrics.goal_errors.labels(exc.kind).inc()
+            raise
+        waker = asyncio.Event()
+        self._wakers[session.id] = waker
+        reader = asyncio.create_task(self._read(session, it, waker))
+        try:
+            while True:
+                if session.pending():
+                    for item in session.take():
+                        if isinstance(item, Frame):
+                            self._sent(item)
+                        yield item
+                    continue
+                if self._stopped:
+                    return
+                waker.clear()
+                await waker.wait()
+        finally:
+            reader.cancel()
+            self._wakers.pop(session.id, None)
+            self.controller.close(session)
+
+    def _sent(self, frame: Frame) -> None:
+        m = self.metrics
+        m.frame_lateness_seconds.observe(max(0.0, time.monotonic() - frame.scheduled_monotonic_s))
+        m.frames_sent.inc()
+
+    async def _read(self, session: Session, it: AsyncIterator[GoalInput], waker: asyncio.Event):
+        try:
+            async for inp in it:
+                try:
+                    session.update(inp)
+                except GoalError as exc:
+                    self.metrics.goal_errors.labels(exc.kind).inc()
+                    session.refuse(exc)
+                    waker.set()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # the client went away; the frame loop notices on its own
+            log.debug("session %s: goal stream ended: %s", session.id, exc)

@@ -1,0 +1,61 @@
+"""The controller's settings from environment variables (prefix ``RACON_CONTROLLER_``).
+
+Command-line options override them; a bad value stops the process before it listens,
+with a message naming the variable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+
+class ControllerSettings(BaseSettings):
+    """The controller service (``racon controller serve``)."""
+
+    model_config = SettingsConfigDict(env_prefix="RACON_CONTROLLER_", extra="forbid")
+
+    host: str = Field("127.0.0.1", description="address the gRPC server binds")
+    port: int = Field(50052, ge=0, le=65535, description="gRPC port (0: any free port)")
+    metrics_port: int | None = Field(
+        9102, ge=0, le=65535, description="Prometheus /metrics port (unset: no metrics server)"
+    )
+    slots: int = Field(128, ge=1, le=4096, description="characters simulated together")
+    threads: int = Field(2, ge=1, le=64, description="MuJoCo rollout threads")
+    torch_threads: int = Field(1, ge=1, le=64, description="threads for policy inference")
+    databases: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: ["locomotion", "cartwheel", "zombie"],
+        description="databases to serve (names on the search path, comma-separated)",
+    )
+    retriever_address: str | None = Field(
+        None, description="host:port of a retriever service; unset: an in-process retriever"
+    )
+    retriever_timeout_s: float = Field(0.5, gt=0, le=30, description="deadline of a retrieval")
+    checkpoint: Path | None = Field(
+        None, description="policy checkpoint (safetensors); unset or missing: kinematic mode"
+    )
+    checkpoint_poll_s: float = Field(
+        5.0, ge=0, le=3600, description="re-check the checkpoint file this often (0: never)"
+    )
+    max_speed_mps: float = Field(5.0, gt=0, le=20, description="fastest goal speed accepted")
+    max_impulse_mps: float = Field(3.0, ge=0, le=20, description="longest push, m/s")
+    first_goal_timeout_s: float = Field(10.0, gt=0, description="wait for a stream's first goal")
+    seed: int = 0
+    log_level: str = Field("INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
+
+    @field_validator("databases", mode="before")
+    @classmethod
+    def _split(cls, value):
+        if isinstance(value, str):
+            return [v.strip() for v in value.split(",") if v.strip()]
+        return value
+
+    @field_validator("databases")
+    @classmethod
+    def _some(cls, value):
+        if not value:
+            raise ValueError("name at least one database")
+        return value

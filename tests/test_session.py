@@ -1,0 +1,240 @@
+"""The controller's pure parts: goal checks, the session mailbox, and the batched step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from racon.database import registry
+from racon.retrieval.retriever import LocalRetriever
+from racon.serving.bench import random_policy
+from racon.serving.controller import Controller, ControllerConfig, NoFreeSlot
+from racon.serving.goals import Goal, GoalError, GoalInput, GoalLimits, UnknownDatabaseGoal, resolve
+from racon.serving.session import ErrorEvent, Frame, ReferenceView, Session
+
+LIMITS = GoalLimits(
+    databases=("walk", "zombie"),
+    max_speed_mps=4.0,
+    max_impulse_mps=2.0,
+    top_speed_mps={"walk": 3.0},
+)
+
+
+# --- goals ---------------------------------------------------------------------------------
+
+
+def test_velocity_goal_resolves_and_keeps_what_is_left_out():
+    goal, push = resolve(
+        GoalInput(direction_rad=3 * math.pi, speed_mps=1.5, database="walk", goal_id=7),
+        None,
+        LIMITS,
+    )
+    assert goal == Goal(pytest.approx(math.pi), 1.5, "walk", 7) and push is None
+    later, _ = resolve(GoalInput(database="zombie", goal_id=8), goal, LIMITS)
+    assert (later.direction_rad, later.speed_mps, later.database) == (
+        goal.direction_rad,
+        1.5,
+        "zombie",
+    )
+
+
+def test_stick_scales_the_database_top_speed_and_has_a_deadzone():
+    goal, _ = resolve(GoalInput(stick=(0.0, 0.5), database="walk"), None, LIMITS)
+    assert goal.speed_mps == pytest.approx(1.5) and goal.direction_rad == pytest.approx(math.pi / 2)
+    rest, _ = resolve(GoalInput(stick=(0.01, 0.0)), goal, LIMITS)
+    assert rest.speed_mps == 0.0 and rest.direction_rad == pytest.approx(math.pi / 2)
+    diag, _ = resolve(GoalInput(stick=(1.0, 1.0)), goal, LIMITS)
+    assert diag.speed_mps == pytest.approx(3.0)  # clamped to full deflection
+
+
+@pytest.mark.parametrize(
+    "inp",
+    [
+        GoalInput(direction_rad=float("nan"), speed_mps=1.0, database="walk"),
+        GoalInput(direction_rad=0.0, speed_mps=float("inf"), database="walk"),
+        GoalInput(direction_rad=0.0, speed_mps=4.5, database="walk"),
+        GoalInput(direction_rad=0.0, speed_mps=-0.1, database="walk"),
+        GoalInput(direction_rad=0.0, database="walk"),
+        GoalInput(stick=(float("nan"), 0.0), database="walk"),
+        GoalInput(stick=(1.5, 0.0), database="walk"),
+        GoalInput(stick=(0.1, 0.0), direction_rad=0.0, speed_mps=1.0, database="walk"),
+        GoalInput(
+            speed_mps=1.0, direction_rad=0.0, impulse_mps=(0.0, float("nan"), 0.0), database="walk"
+        ),
+        GoalInput(direction_rad=0.0, speed_mps=1.0),  # a first goal without a database
+    ],
+)
+def test_bad_goals_are_refused(inp):
+    with pytest.raises(GoalError):
+        resolve(inp, None, LIMITS)
+
+
+def test_unknown_database_is_its_own_kind_and_pushes_are_capped():
+    with pytest.raises(UnknownDatabaseGoal, match="served: walk, zombie"):
+        resolve(GoalInput(database="ballet"), None, LIMITS)
+    _, push = resolve(GoalInput(database="walk", impulse_mps=(30.0, 40.0, 0.0)), None, LIMITS)
+    np.testing.assert_allclose(push, [1.2, 1.6, 0.0])
+
+
+# --- the session -----------------------------------------------------------------------------
+
+
+def _dummy_frame(tick: int) -> Frame:
+    ref = ReferenceView("walk", 0, 0, np.zeros(35))
+    return Frame(
+        "s",
+        tick,
+        0.0,
+        0.0,
+        0.0,
+        "kinematic",
+        "kinematic",
+        0,
+        np.zeros(35),
+        np.zeros(34),
+        np.zeros((15, 3)),
+        0.0,
+        0.0,
+        ref,
+        False,
+        np.ones(24),
+        Goal(0.0, 0.0, "walk"),
+        False,
+    )
+
+
+def test_mailbox_keeps_the_latest_frame_and_errors_come_first():
+    s = Session("s", 0, Goal(0.0, 0.0, "walk"), LIMITS)
+    for k in range(3):
+        s.publish(_dummy_frame(k))
+    with pytest.raises(GoalError) as err:
+        s.update(GoalInput(speed_mps=9.0, direction_rad=0.0, goal_id=4))
+    s.refuse(err.value)
+    out = s.take()
+    assert isinstance(out[0], ErrorEvent) and out[0].goal_id == 4
+    assert out[1].tick == 2 and out[1].frames_dropped == 2
+    assert s.take() == [] and s.goal == Goal(0.0, 0.0, "walk")  # the bad goal changed nothing
+
+
+def test_pushes_add_up_until_taken():
+    s = Session("s", 0, Goal(0.0, 0.0, "walk"), LIMITS)
+    s.update(GoalInput(impulse_mps=(1.0, 0.0, 0.0)))
+    s.update(GoalInput(impulse_mps=(0.0, 1.0, 0.0)))
+    np.testing.assert_allclose(s.take_impulse(), [1.0, 1.0, 0.0])
+    assert s.take_impulse() is None
+
+
+# --- the batched step ------------------------------------------------------------------------
+
+
+class CountingRetriever:
+    """The local retriever, recording the size of every call (to check the batching)."""
+
+    def __init__(self, inner: LocalRetriever) -> None:
+        self.inner = inner
+        self.calls: list[tuple[str, int]] = []
+
+    def retrieve(self, database, queries, weights=None, k=1, **kw):
+        self.calls.append((database, len(queries)))
+        return self.inner.retrieve(database, queries, weights, k, **kw)
+
+    def databases(self):
+        return self.inner.databases()
+
+
+@pytest.fixture(scope="module")
+def controller():
+    dbs = {n: registry.load(n) for n in ("cartwheel", "zombie")}
+    local = LocalRetriever()
+    for name, db in dbs.items():
+        local.register(name, db)
+    ctl = Controller(dbs, CountingRetriever(local), ControllerConfig(slots=4, threads=1))
+    yield ctl
+    ctl.close_all()
+
+
+def _frame(result, session):
+    return next(f for s, f in result.frames if s is session)
+
+
+def test_goal_change_shows_in_the_next_frame_and_one_batch_per_database(controller):
+    a = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie", goal_id=1))
+    b = controller.open(GoalInput(direction_rad=1.0, speed_mps=0.5, database="zombie", goal_id=1))
+    c = controller.open(
+        GoalInput(direction_rad=2.0, speed_mps=0.5, database="cartwheel", goal_id=1)
+    )
+    try:
+        controller.retriever.calls.clear()
+        first = controller.tick()
+        # Every new character retrieves at its first step: one call per database, all rows.
+        assert sorted(controller.retriever.calls) == [("cartwheel", 1), ("zombie", 2)]
+        assert first.retrievals == 3 and len(first.frames) == 3
+        a.update(GoalInput(direction_rad=-1.0, speed_mps=1.2, goal_id=2))
+        f = _frame(controller.tick(), a)
+        assert (f.goal.goal_id, f.goal.direction_rad, f.goal.speed_mps) == (2, -1.0, 1.2)
+        assert _frame(controller.tick(), b).goal.goal_id == 1  # other sessions unaffected
+    finally:
+        for s in (a, b, c):
+            controller.close(s)
+        controller.tick()
+    assert controller.sessions == 0
+
+
+def test_database_switch_waits_for_the_next_retrieval_and_kinematic_plays_the_reference(controller):
+    s = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    try:
+        f = _frame(controller.tick(), s)
+        assert f.mode == "kinematic" and f.retrieved and f.reference.database == "zombie"
+        np.testing.assert_allclose(f.qpos, f.reference.qpos, atol=1e-9)  # no physics: the reference
+        s.update(GoalInput(database="cartwheel"))
+        seen = []
+        for _ in range(40):
+            f = _frame(controller.tick(), s)
+            seen.append((f.goal.database, f.reference.database, f.retrieved))
+            np.testing.assert_allclose(f.qpos, f.reference.qpos, atol=1e-9)
+            if f.retrieved:
+                break
+        assert all(goal == "cartwheel" for goal, _, _ in seen)
+        assert all(ref == "zombie" for _, ref, _ in seen[:-1]) and seen[-1] == (
+            "cartwheel",
+            "cartwheel",
+            True,
+        )
+    finally:
+        controller.close(s)
+        controller.tick()
+
+
+def test_slots_run_out_and_come_back(controller):
+    sessions = [controller.open(GoalInput(database="zombie")) for _ in range(4)]
+    with pytest.raises(NoFreeSlot):
+        controller.open(GoalInput(database="zombie"))
+    controller.close(sessions.pop())
+    sessions.append(controller.open(GoalInput(database="zombie")))
+    for s in sessions:
+        controller.close(s)
+    controller.tick()
+    assert controller.sessions == 0
+
+
+def test_physics_mode_pushes_falls_and_no_nan(controller):
+    controller.policy = random_policy(controller, hidden=(32, 32))
+    s = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    try:
+        f0 = _frame(controller.tick(), s)
+        assert f0.mode == "physics" and f0.policy_version == "bench-untrained"
+        s.update(GoalInput(impulse_mps=(0.0, 2.0, 0.0)))
+        f1 = _frame(controller.tick(), s)
+        assert f1.qvel[1] - f0.qvel[1] > 0.5  # the push shows in the pelvis velocity
+        respawned = False
+        for _ in range(150):  # an untrained policy falls; the character comes back
+            f = _frame(controller.tick(), s)
+            assert np.all(np.isfinite(controller.env.sim.state))
+            respawned |= f.respawned
+        assert respawned
+    finally:
+        controller.policy = None
+        controller.close(s)
+        controller.tick()
