@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 EXTRAS := dev,data,services,train
 
-.PHONY: install run test test-fast lint format databases bench clean
+.PHONY: install run test test-fast lint format databases bench proto clean
 
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
@@ -14,11 +14,14 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 
 install: $(VENV)/.installed
 
-# The main job. Until the services exist (retriever, controller) it checks the default
-# databases and prints their summary.
+# The main job: the retriever and the controller as local processes on the embedded
+# default store (the committed databases), a character driven on the scripted demo course
+# (walk, turn, run, stop, zombie, cartwheel, walk), its summary printed, both stopped.
+# CHECKPOINT=path serves a trained policy (physics); without one the character plays the
+# retrieved references kinematically, and every frame says so.
 run: install
 	$(VENV)/bin/racon db list
-	$(VENV)/bin/racon db inspect locomotion
+	$(VENV)/bin/racon up --drive demo $(if $(CHECKPOINT),--checkpoint $(CHECKPOINT))
 
 test: install
 	$(PY) -m pytest
@@ -39,6 +42,10 @@ databases: install
 
 bench: install
 	$(PY) benchmarks/bandai_build.py
+
+# Regenerate the protobuf/gRPC modules (src/racon/api/v1) from proto/racon/v1/*.proto.
+proto: install
+	$(PY) -m racon.api.generate
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from racon.cli_retriever import app as retriever_cli
 from racon.database import registry
 from racon.database.build import build_database, config_from_files, load_config
 from racon.database.clipdb import DatabaseError
@@ -24,6 +25,7 @@ app = typer.Typer(
 )
 db_app = typer.Typer(help="Clip databases: build, list, inspect.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
+app.add_typer(retriever_cli)  # racon retriever ..., racon bench retrieval
 console = Console(stderr=True)
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "databases"
@@ -172,7 +174,9 @@ def db_inspect(
 @app.command("train")
 def train(
     config: Annotated[Path | None, typer.Argument(help="training config (YAML)")] = None,
-    overrides: Annotated[list[str] | None, typer.Option("--set", help="key.sub=value overrides")] = None,
+    overrides: Annotated[
+        list[str] | None, typer.Option("--set", help="key.sub=value overrides")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="continue from the run's last checkpoint")] = False,
     run_dir: Annotated[Path | None, typer.Option(help="run folder (default: out_dir/name)")] = None,
 ) -> None:
@@ -190,14 +194,25 @@ def train(
         console.print(f"resumed from {last} at iteration {trainer.iteration}")
     log = MetricsLog(trainer.run_dir)
     remaining = range(trainer.iteration, cfg.iterations)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TextColumn("{task.fields[info]}"), console=console) as bar:
-        task = bar.add_task(f"training {cfg.name}", total=cfg.iterations, completed=trainer.iteration, info="")
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+        console=console,
+    ) as bar:
+        task = bar.add_task(
+            f"training {cfg.name}", total=cfg.iterations, completed=trainer.iteration, info=""
+        )
         for _ in remaining:
             stats = trainer.iterate()
             log.write(trainer.iteration, trainer.samples, trainer.wall_s, stats)
-            info = (f"{stats['perf/samples_per_s']:.0f} samples/s  ep {stats['episode/length_s']:.1f}s  "
-                    f"goal {stats['reward/goal']:.2f}  disc {stats['disc_accuracy']:.2f}")
+            info = (
+                f"{stats['perf/samples_per_s']:.0f} samples/s  "
+                f"ep {stats['episode/length_s']:.1f}s  "
+                f"goal {stats['reward/goal']:.2f}  disc {stats['disc_accuracy']:.2f}"
+            )
             bar.update(task, advance=1, info=info)
             if trainer.iteration % cfg.checkpoint_every == 0:
                 trainer.save()
@@ -218,20 +233,33 @@ def evaluate_cmd(
     """Run a trained policy on a scripted goal course; prints TRate, Len and MVE as JSON."""
     from racon.eval.courses import speed_steps
     from racon.eval.run import evaluate
-    from racon.rl.checkpoint import load_policies
+    from racon.rl.checkpoint import load_policy
 
     courses = {"speed_steps": speed_steps}
     if course not in courses:
         raise _fail(f"unknown course '{course}' (known: {', '.join(courses)})")
     try:
-        policies = load_policies(checkpoint)
-    except ValueError as exc:
+        policy = load_policy(checkpoint)
+    except (OSError, ValueError) as exc:
         raise _fail(str(exc)) from exc
-    result = evaluate(policies, courses[course](episodes, seconds=seconds, seed=seed), (database,), seed=seed)
-    result.update({"checkpoint": str(checkpoint), "iteration": policies.iteration,
-                   "samples": policies.samples, "course": course, "database": database, "seed": seed})
+    result = evaluate(
+        policy, courses[course](episodes, seconds=seconds, seed=seed), (database,), seed=seed
+    )
+    result.update(
+        {
+            "checkpoint": str(checkpoint),
+            "policy_version": policy.version,
+            "course": course,
+            "database": database,
+            "seed": seed,
+        }
+    )
     text = json.dumps(result, indent=1)
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text + "\n")
     typer.echo(text)
+
+
+import racon.cli_trainer  # noqa: E402, F401  (mounts `racon trainer serve|worker|status`)
+from racon import cli_controller  # noqa: E402, F401  (mounts `racon controller`, `up`, `drive`, `bench`)

@@ -148,8 +148,16 @@ def up(
         bool, typer.Option(help="run `racon retriever serve` as its own process when it exists")
     ] = True,
     timeout_s: Annotated[float, typer.Option(help="wait this long for health")] = 180.0,
+    drive_course: Annotated[
+        str | None,
+        typer.Option("--drive", help="drive a character on this course once healthy, then stop"),
+    ] = None,
 ) -> None:
-    """Start the retriever and the controller as local processes and wait until healthy."""
+    """Start the retriever and the controller as local processes and wait until healthy.
+
+    With ``--drive COURSE`` (the README's main job) a character is driven on the course, its
+    summary printed, and both services stopped.
+    """
     env = {**os.environ}
     procs: list[tuple[str, subprocess.Popen]] = []
     retriever_desc = "in-process (inside the controller)"
@@ -185,6 +193,15 @@ def up(
             f"[green]controller[/green] healthy at grpc://{target}, "
             f"metrics http://127.0.0.1:{metrics_port}/metrics, retriever {retriever_desc}"
         )
+        if drive_course is not None:
+            segments = _course(drive_course)
+            summary = asyncio.run(
+                _drive(
+                    target, "locomotion", segments, float(segments[-1]["at_s"]) + 4.0, drive_course
+                )
+            )
+            typer.echo("\n" + json.dumps(summary))
+            return
         console.print(
             f"drive a character:  racon drive --address {target}   (Ctrl-C here stops both)"
         )

@@ -48,12 +48,13 @@ def _as_queries(queries: np.ndarray, dim: int, k: int, size: int) -> np.ndarray:
 class ExactIndex:
     """Brute force in numpy: the ground truth the HNSW index is measured against."""
 
-    def __init__(self, keys: np.ndarray, chunk: int = 64):
+    def __init__(self, keys: np.ndarray, chunk: int | None = None):
         self.keys = _as_keys(keys)
         self.dim = int(self.keys.shape[1])
         self._sq = np.einsum("ij,ij->i", self.keys, self.keys, dtype=np.float64)
         self._keys64 = self.keys.astype(np.float64)
-        self.chunk = chunk
+        # Queries per block: about 16 M distances (128 MB) at a time, whatever the size.
+        self.chunk = chunk or int(np.clip(16_000_000 // len(self.keys), 1, 256))
 
     def __len__(self) -> int:
         return int(self.keys.shape[0])
@@ -82,16 +83,24 @@ class ExactIndex:
         return ids, dist
 
 
+LARGE_INDEX = 200_000  # keys; above this the automatic ef doubles
+
+
 @dataclass(frozen=True)
 class HnswSettings:
-    """hnswlib parameters. The defaults come from ``racon bench retrieval`` (docs/retriever.md):
-    recall@1 >= 0.99 against the exact index on real Bandai features at 50k and 1M keys."""
+    """hnswlib parameters. The defaults come from ``racon bench retrieval`` (docs/retriever.md,
+    benchmarks/results/retrieval.json): recall@1 >= 0.99 against the exact index for held-out
+    real Bandai queries, plain and randomly weighted, at 50k keys (ef 128) and 1M keys (ef
+    256; at 128 the weighted queries, which lie off the key manifold, fell to 0.989)."""
 
     M: int = 16  # links per node; memory grows linearly with it
     ef_construction: int = 200  # candidate list while building: build time vs graph quality
-    ef: int = 128  # candidate list while searching: latency vs recall (raised to k if smaller)
+    ef: int | None = None  # candidate list while searching; None: auto_ef(keys). Raised to k.
     seed: int = 0  # random levels of the graph, fixed so builds are reproducible
     threads: int = 0  # threads for building and batched searches; 0 = all cores
+
+    def ef_for(self, size: int) -> int:
+        return self.ef if self.ef is not None else auto_ef(size)
 
     @classmethod
     def from_kwargs(cls, **settings) -> HnswSettings:
@@ -126,7 +135,8 @@ class HnswIndex:
             random_seed=self.settings.seed,
         )
         index.add_items(keys, np.arange(self._size), num_threads=self._threads)
-        index.set_ef(self.settings.ef)
+        self.ef = self.settings.ef_for(self._size)
+        index.set_ef(self.ef)
         self._index = index
 
     def __len__(self) -> int:
@@ -140,6 +150,11 @@ class HnswIndex:
         upper = (m * 4 + 4) / np.log(m) if m > 1 else 0  # expected upper-level links
         return int(self._size * (per_node + upper))
 
+    def set_ef(self, ef: int) -> None:
+        """Change the search ef (benchmarks' sweeps); not while other threads search."""
+        self.ef = int(ef)
+        self._index.set_ef(self.ef)
+
     def search(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         q = _as_queries(queries, self.dim, k, self._size)
         threads = 1 if q.shape[0] < 16 else self._threads
@@ -147,6 +162,11 @@ class HnswIndex:
         # would race with concurrent searches).
         labels, dist = self._index.knn_query(q, k=k, num_threads=threads)
         return labels.astype(np.int64), dist.astype(np.float32, copy=False)
+
+
+def auto_ef(size: int) -> int:
+    """The search ef the benchmark found sufficient for an index of ``size`` keys."""
+    return 128 if size <= LARGE_INDEX else 256
 
 
 INDEX_KINDS = {"hnsw": HnswIndex, "exact": ExactIndex}

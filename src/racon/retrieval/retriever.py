@@ -237,14 +237,25 @@ class LocalRetriever:
         k: int = 1,
         layout: str = LOCOMOTION_V1.name,
     ) -> Retrieval:
-        entry = self.entry(database)
+        return self.retrieve_in(self.entry(database), queries, weights, k, layout)
+
+    @staticmethod
+    def retrieve_in(
+        entry: DatabaseEntry,
+        queries: np.ndarray,
+        weights: np.ndarray | None = None,
+        k: int = 1,
+        layout: str = LOCOMOTION_V1.name,
+    ) -> Retrieval:
+        """:meth:`retrieve` against one entry (a caller that also needs its clips' frames
+        holds the entry, so both come from the same version)."""
         db = entry.db
         q, w = check_queries(queries, weights, k, layout, db)
         big_q = (q - db.key_mean) / db.key_std
         if w is not None:
             big_q = w * big_q
         ids, dist = entry.index.search(big_q.astype(np.float32, copy=False), k)
-        return Retrieval(ids=ids, distances=dist, database=database, version=entry.version)
+        return Retrieval(ids=ids, distances=dist, database=entry.name, version=entry.version)
 
     def databases(self) -> list[dict]:
         return [e.info() for _, e in sorted(self._entries.items())]

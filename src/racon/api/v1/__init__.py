@@ -1,0 +1,1 @@
+"""Generated protobuf and gRPC modules (package racon.v1)."""

@@ -1,0 +1,1 @@
+"""What the services share: settings, gRPC options, servers, health and logging."""
