@@ -28,6 +28,7 @@ from racon.distributed.coordinator import Action
 from racon.distributed.errors import BadRollout
 from racon.distributed.learner import build_policies
 from racon.distributed.publish import latest_policy
+from racon.env.observations import CONTROL_OBS_DIM, RETRIEVAL_OBS_DIM
 from racon.rl.train import load_train_config
 from racon.runtime.grpc_options import channel_options
 from racon.runtime.retriever_server import ThreadedRetriever
@@ -37,7 +38,8 @@ pytestmark = pytest.mark.e2e
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "train" / "smoke.yaml"
 REDIS_URL = "redis://127.0.0.1:6379/0"
-DEADLINE_S = 8.0
+DEADLINE_S = 8.0  # a rollout of the smoke config takes about 0.3 s here
+IDLE_S = 30.0
 
 
 def _redis_prefix():
@@ -100,7 +102,7 @@ def test_distributed_training_survives_a_killed_worker(tmp_path, retriever):
     serve = [
         "trainer", "serve", str(SMOKE), "--set", "iterations=500", "--port", "0",
         "--port-file", str(port_file), "--run-dir", str(run),
-        "--rollout-deadline-s", str(DEADLINE_S), "--idle-timeout-s", "60",
+        "--rollout-deadline-s", str(DEADLINE_S), "--idle-timeout-s", str(IDLE_S),
         *(["--redis", REDIS_URL] if prefix else []),
     ]  # fmt: skip
     procs = {"trainer": _racon(*serve, log=logs[0], env=env)}
@@ -146,12 +148,14 @@ def test_distributed_training_survives_a_killed_worker(tmp_path, retriever):
         # A worker joining late gets the current version (and the weights Redis holds).
         late = client.register("late", 4)
         v_before = client.status()["policy_version"]
-        answer = client.get_policy(late.worker_id, -1, wait_s=5)
+        answer = _until("a task for the late worker",  # WAIT while an update runs
+                        lambda: (a := client.get_policy(late.worker_id, -1, wait_s=5)).action
+                        is not Action.WAIT and a, 60, logs, every_s=0)  # fmt: skip
         v_after = client.status()["policy_version"]
         assert answer.action is Action.COLLECT and v_before <= answer.version <= v_after
         assert answer.version >= 2 and answer.weights
         cfg = load_train_config(SMOKE)
-        ctrl, retr = build_policies(cfg, 135, 190, 28)
+        ctrl, retr = build_policies(cfg, RETRIEVAL_OBS_DIM, CONTROL_OBS_DIM, 28)
         load_policy_bytes(answer.weights, ctrl, retr)
         if prefix:
             version, blob = latest_policy(REDIS_URL, "smoke", prefix)
@@ -163,23 +167,30 @@ def test_distributed_training_survives_a_killed_worker(tmp_path, retriever):
                lambda: client.status()["iteration"] >= before + 2, 60, logs)  # fmt: skip
 
         # Kill A while it collects: it is dropped after the deadline, B trains on.
-        _until("A collecting",
-               lambda: (_worker(client.status(), "A") or {}).get("state") == "collecting",
-               30, logs, every_s=0.02)  # fmt: skip
+        def a_collecting():
+            asked = time.monotonic()
+            w = _worker(client.status(), "A") or {}
+            return w.get("state") == "collecting" and {**w, "asked": asked}
+
+        seen = _until("A collecting", a_collecting, 30, logs, every_s=0.02)
         procs["A"].send_signal(signal.SIGKILL)
-        killed_at = time.monotonic()
+        procs["A"].wait(10)
+        # Rarely A finished its rollout between our look and the kill; then it is dropped
+        # as a silent worker instead, after IDLE_S.
+        mid_rollout = (_worker(client.status(), "A") or {}).get("state") == "collecting"
         st = _until("A dropped",
                     lambda: (s := client.status()) and _worker(s, "A") is None and s,
-                    DEADLINE_S + 30, logs)  # fmt: skip
-        assert time.monotonic() - killed_at >= DEADLINE_S - 1.0  # dropped by the deadline
+                    (DEADLINE_S if mid_rollout else IDLE_S) + 30, logs)  # fmt: skip
+        if mid_rollout:
+            assert time.monotonic() - seen["asked"] >= seen["deadline_in_s"] - 0.3  # deadline
+            assert any("(A) dropped: no rollout" in e for e in st["events"])
         assert st["workers_dropped_total"] >= 1
-        assert any("(A) dropped: no rollout" in e for e in st["events"])
         b_before = _worker(st, "B")["rollouts_accepted"]
         it_dropped = st["iteration"]
         st = _until("B training alone",
                     lambda: (s := client.status())["iteration"] >= it_dropped + 2 and s,
                     60, logs)  # fmt: skip
-        assert _worker(st, "B")["rollouts_accepted"] >= b_before + 2
+        assert _worker(st, "B")["rollouts_accepted"] >= b_before + 1  # one may be pooled
         assert st["metrics"]["perf/workers"] == 1.0
 
         # The status command.
@@ -201,6 +212,10 @@ def test_distributed_training_survives_a_killed_worker(tmp_path, retriever):
         assert final >= it_dropped + 2 and json.loads(meta["config"])["name"] == "smoke"
         rows = (run / "metrics.csv").read_text().strip().splitlines()
         assert len(rows) == final + 1  # header and one row per update
+    except BaseException:
+        for p in logs:  # shown by pytest with the failure
+            print(f"--- {p.name}\n{p.read_text()[-4000:] if p.exists() else ''}")
+        raise
     finally:
         for p in procs.values():
             if p.poll() is None:

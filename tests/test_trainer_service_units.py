@@ -28,10 +28,12 @@ from racon.distributed.coordinator import (
 )
 from racon.distributed.errors import BadPolicy, BadRequest, BadRollout, TrainerFull, UnknownWorker
 from racon.distributed.learner import build_policies
+from racon.env.observations import CONTROL_OBS_DIM, RETRIEVAL_OBS_DIM
+from racon.rl.checkpoint import load_policy
 from racon.rl.rollout import STEP_KEYS
 from racon.rl.train import TrainConfig, config_to_dict
 
-SPEC = RolloutSpec(horizon=4, obs_r=135, act_r=25, obs_c=190, act_c=28)
+SPEC = RolloutSpec(horizon=4, obs_r=RETRIEVAL_OBS_DIM, act_r=25, obs_c=CONTROL_OBS_DIM, act_c=28)
 MB = 1 << 20
 
 
@@ -228,7 +230,7 @@ def _with(**changes) -> bytes:
     [
         (b"not a zip at all", "not an npz"),
         (b"PK\x03\x04" + b"\0" * 40, "not an npz"),
-        (_with(obs_c=np.zeros((4, 3, 189), np.float32)), "shape"),
+        (_with(obs_c=np.zeros((4, 3, CONTROL_OBS_DIM - 1), np.float32)), "shape"),
         (_with(act_c=np.zeros((4, 2, 28), np.float32)), "shape"),  # another env count
         (_with(done=np.zeros((4, 3), np.float32)), "dtype"),
         (_with(goal=np.full((4, 3), np.nan)), "NaN"),
@@ -247,7 +249,9 @@ def test_size_limits_are_checked_before_unpacking():
     data = encode_rollout(fake_rollout())
     with pytest.raises(BadRollout, match="larger"):
         decode_rollout(data, SPEC, 3, len(data) - 1)
-    assert len(data) < SPEC.entry_bytes() * SPEC.horizon * 3  # the trainer's bound fits
+    assert len(data) < SPEC.max_payload_bytes(3)  # the trainer's bound fits
+    one = RolloutSpec(horizon=1, obs_r=1, act_r=1, obs_c=1, act_c=1, fake=(1, 1))
+    assert len(encode_rollout(fake_rollout(one, n=1))) < one.max_payload_bytes(1)
 
 
 # --- policies on the wire -----------------------------------------------------------------
@@ -255,24 +259,24 @@ def test_size_limits_are_checked_before_unpacking():
 
 def test_policy_bytes_round_trip_and_serve(tmp_path):
     cfg = TrainConfig(policy_hidden=[16, 16])
-    ctrl, retr = build_policies(cfg, 135, 190, 28)
+    ctrl, retr = build_policies(cfg, RETRIEVAL_OBS_DIM, CONTROL_OBS_DIM, 28)
     ctrl.norm.update(torch.randn(50, 190))  # normaliser buffers travel too
     blob = encode_policy(ctrl, retr, config_to_dict(cfg), version=7, iteration=7, samples=99)
-    ctrl2, retr2 = build_policies(cfg, 135, 190, 28)
+    ctrl2, retr2 = build_policies(cfg, RETRIEVAL_OBS_DIM, CONTROL_OBS_DIM, 28)
     load_policy_bytes(blob, ctrl2, retr2)
     for a, b in ((ctrl, ctrl2), (retr, retr2)):
         for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
             assert torch.equal(x, y), k
     # The same bytes are a checkpoint the serving controller loads.
-    from racon.serving.policy import load_policy
-
     path = tmp_path / "v7.safetensors"
     path.write_bytes(blob)
-    policy = load_policy(path, 190, 135, 28)
+    policy = load_policy(path)
     assert policy.version.startswith("racon@7:")
     with pytest.raises(BadPolicy):
         load_policy_bytes(b"junk", ctrl2, retr2)
-    small, _ = build_policies(TrainConfig(policy_hidden=[8]), 135, 190, 28)
+    small, _ = build_policies(
+        TrainConfig(policy_hidden=[8]), RETRIEVAL_OBS_DIM, CONTROL_OBS_DIM, 28
+    )
     with pytest.raises(BadPolicy, match="ctrl"):
         load_policy_bytes(blob, small, retr2)
 

@@ -66,8 +66,7 @@ def serve(
     min_rollouts: Annotated[int | None, typer.Option(help="rollouts an update needs")] = None,
     metrics_port: Annotated[int | None, typer.Option(help="Prometheus /metrics port")] = None,
 ) -> None:
-    """Own the learner and serve workers (settings: RACON_TRAINER_*); stops when the
-    config's iterations are reached."""
+    """Own the learner and serve rollout workers until the config's iterations are reached."""
     from racon.distributed.server import TrainerProcess
     from racon.distributed.settings import TrainerSettings
     from racon.rl.train import load_train_config
@@ -151,6 +150,7 @@ def worker(
 ) -> None:
     """Collect rollouts for a trainer until it finishes (settings: RACON_WORKER_*)."""
     from racon.distributed.client import TrainerClient
+    from racon.distributed.errors import BadRequest, TrainerFull
     from racon.distributed.settings import WorkerSettings
     from racon.distributed.worker import (
         RolloutWorker,
@@ -196,6 +196,8 @@ def worker(
     except TrainerLost as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(code=1) from exc
+    except (TrainerFull, BadRequest) as exc:
+        raise _fail(f"the trainer refused this worker: {exc}") from exc
     finally:
         client.close()
     console.print(

@@ -62,10 +62,11 @@ class RolloutSpec:
             "fake": self.fake,
         }.get(key, ())
 
-    def entry_bytes(self) -> int:
-        """Upper bound of the payload bytes per (step, environment), for size limits."""
-        floats = sum(int(np.prod(self.trailing(k))) for k in STEP_KEYS)
-        return 8 * floats + 64
+    def max_payload_bytes(self, num_envs: int) -> int:
+        """Upper bound of a valid rollout's npz size: every value as 8 bytes, the episode
+        lengths, and the archive's own headers."""
+        per_entry = sum(int(np.prod(self.trailing(k))) for k in STEP_KEYS) + 1
+        return 8 * per_entry * self.horizon * num_envs + 64 * 1024
 
 
 def rollout_samples(roll: dict) -> int:

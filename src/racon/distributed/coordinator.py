@@ -34,8 +34,6 @@ from dataclasses import dataclass, field
 
 from racon.distributed.errors import BadRequest, TrainerFull, UnknownWorker
 
-__all__ = ["BadRequest", "TrainerFull", "UnknownWorker"]
-
 
 class WorkerState(enum.Enum):
     IDLE = "idle"

@@ -163,9 +163,7 @@ class TrainerHub:
         self, worker_id: str, task_id: str, version: int, payload: bytes, collect_s: float
     ) -> Verdict:
         num_envs = self.coord.expected_envs(worker_id, clock())  # UnknownWorker first
-        limit = min(
-            self.settings.max_rollout_bytes, self.spec.entry_bytes() * self.spec.horizon * num_envs
-        )
+        limit = min(self.settings.max_rollout_bytes, self.spec.max_payload_bytes(num_envs))
         try:
             roll = await asyncio.to_thread(decode_rollout, payload, self.spec, num_envs, limit)
         except BadRollout as exc:

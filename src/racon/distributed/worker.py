@@ -42,7 +42,7 @@ class TrainerLost(ConnectionError):
 
 def train_config_from_json(text: str) -> rl_train.TrainConfig:
     """The TrainConfig a trainer sent (JSON of ``config_to_dict``)."""
-    return rl_train._from_dict(rl_train.TrainConfig, json.loads(text))
+    return rl_train.train_config_from_dict(json.loads(text))
 
 
 def local_retriever(dbs: dict):
@@ -129,7 +129,8 @@ class RolloutWorker:
                 reg = self.client.register(self.name, self.num_envs)
                 break
             except TrainerUnavailable as exc:
-                log.info("waiting for the trainer: %s", exc)
+                if self._unreachable_since is None:
+                    log.info("waiting for the trainer: %s", exc)
                 self._reachable(False)
         self._reachable(True)
         self.report.registrations += 1
@@ -176,7 +177,8 @@ class RolloutWorker:
                     self._join()
                     continue
                 except TrainerUnavailable as exc:
-                    log.warning("trainer unreachable: %s", exc)
+                    if self._unreachable_since is None:
+                        log.warning("trainer unreachable (retrying): %s", exc)
                     self._reachable(False)
                     continue
                 self._reachable(True)

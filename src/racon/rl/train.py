@@ -115,6 +115,11 @@ def load_train_config(path: str | Path | None, overrides: list[str] = ()) -> Tra
         for part in parts[:-1]:
             node = node.setdefault(part, {})
         node[parts[-1]] = yaml.safe_load(raw)
+    return train_config_from_dict(data)
+
+
+def train_config_from_dict(data: dict) -> TrainConfig:
+    """A TrainConfig from plain data (a YAML file's or a checkpoint's stored config)."""
     return _from_dict(TrainConfig, data)
 
 
