@@ -1,9 +1,29 @@
-# The compose set-up of the service. Only the shared registry exists so far; the
-# retriever, controller and trainer services are added by their issues.
+# The RACon motion service in containers (docs/deploy.md):
+#
+#   docker compose up -d                          # redis, retriever, controller
+#   docker compose up -d --scale controller=3     # more controllers (host ports 50052-50061)
+#   docker compose --profile train up -d --scale worker=4   # + trainer and rollout workers
+#
+# Settings are the services' own RACON_* environment variables (src/racon/*/settings.py);
+# tests/test_deploy.py checks every name, port and command here against that code.
+# Variables read from the shell or an .env file: RACON_CHECKPOINTS (what is mounted at
+# /var/lib/racon/runs: the named volume `checkpoints`, or a folder such as ./runs),
+# RACON_RUN (the run folder the controller serves), RACON_RETRIEVER_ADMIN_TOKEN,
+# RACON_PRELOAD (databases the retriever stores at start).
+name: racon
+
+x-racon: &racon
+  init: true
+  restart: unless-stopped
+  stop_signal: SIGTERM
+
 services:
   redis:
-    image: redis:7.2-alpine
-    command: ["redis-server", "--appendonly", "yes"]
+    # The shared registry (databases, policy versions). Append-only with an fsync at every
+    # write: registrations are rare and must survive a crash; the file lives in redis-data.
+    image: redis:7.2.5-alpine@sha256:6aaf3f5e6bc8a592fbfe2cccf19eb36d27c39d12dab4f4b01556b7449e7b1f44
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "always", "--save", ""]
+    restart: unless-stopped
     volumes:
       - redis-data:/data
     healthcheck:
@@ -11,6 +31,154 @@ services:
       interval: 5s
       timeout: 2s
       retries: 10
+      start_period: 5s
+
+  retriever:
+    <<: *racon
+    build:
+      context: .
+      dockerfile: services/retriever/Dockerfile
+    image: racon-retriever:0.1.0
+    command: ["racon", "retriever", "serve"]
+    environment:
+      RACON_RETRIEVER_HOST: 0.0.0.0
+      RACON_RETRIEVER_GRPC_PORT: "50051"
+      RACON_RETRIEVER_HTTP_PORT: "8080"
+      RACON_RETRIEVER_REDIS_URL: redis://redis:6379/0
+      RACON_RETRIEVER_REDIS_PREFIX: "racon:"
+      # The training databases; the zombie set is plugged in at run time (POST /databases).
+      RACON_RETRIEVER_PRELOAD: ${RACON_PRELOAD:-locomotion,cartwheel}
+      RACON_RETRIEVER_ADMIN_TOKEN: ${RACON_RETRIEVER_ADMIN_TOKEN:-}
+      RACON_RETRIEVER_LOG_LEVEL: INFO
+      RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
+    ports:
+      - "50051-50060:50051"
+      - "8080-8089:8080"
+    volumes:
+      - databases:/var/lib/racon/databases
+    depends_on:
+      redis:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "racon.cli_deploy", "health", "127.0.0.1:50051",
+             "--service", "racon.v1.RetrieverService"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 60s
+    stop_grace_period: 10s
+
+  controller:
+    <<: *racon
+    build:
+      context: .
+      dockerfile: services/controller/Dockerfile
+    image: racon-controller:0.1.0
+    command: ["racon", "controller", "serve"]
+    environment:
+      RACON_CONTROLLER_HOST: 0.0.0.0
+      RACON_CONTROLLER_PORT: "50052"
+      RACON_CONTROLLER_METRICS_PORT: "9102"
+      # Every retriever replica: compose's DNS gives all their addresses for the name and
+      # the controller balances its calls over those that report SERVING.
+      RACON_CONTROLLER_RETRIEVER_ADDRESS: dns:///retriever:50051
+      RACON_CONTROLLER_DATABASES: locomotion,cartwheel,zombie
+      RACON_CONTROLLER_SLOTS: "128"
+      RACON_CONTROLLER_THREADS: "2"
+      RACON_CONTROLLER_TORCH_THREADS: "1"
+      # The trained policy: watched, loaded when it appears or changes (kinematic until then).
+      RACON_CONTROLLER_CHECKPOINT: /var/lib/racon/runs/${RACON_RUN:-racon}/last.safetensors
+      RACON_CONTROLLER_CHECKPOINT_POLL_S: "5"
+      RACON_CONTROLLER_LOG_LEVEL: INFO
+      RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
+    ports:
+      - "50052-50061:50052"
+    expose:
+      - "9102"
+    volumes:
+      - ${RACON_CHECKPOINTS:-checkpoints}:/var/lib/racon/runs:ro
+      - databases:/var/lib/racon/databases:ro
+    depends_on:
+      retriever:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "racon.cli_deploy", "health", "127.0.0.1:50052",
+             "--service", "racon.v1.ControllerService"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 120s
+    # SIGTERM: NOT_SERVING at once, streams end with OK, exit in seconds (tested: < 25 s).
+    stop_grace_period: 30s
+
+  trainer:
+    <<: *racon
+    profiles: ["train"]
+    build:
+      context: .
+      dockerfile: services/trainer/Dockerfile
+    image: racon-trainer:0.1.0
+    command: ["racon", "trainer", "serve", "/opt/racon-data/configs/train/racon.yaml"]
+    environment:
+      RACON_TRAINER_HOST: 0.0.0.0
+      RACON_TRAINER_PORT: "50061"
+      RACON_TRAINER_RUN_DIR: /var/lib/racon/runs/racon
+      RACON_TRAINER_RESUME: "true"
+      RACON_TRAINER_REDIS_URL: redis://redis:6379/0
+      RACON_TRAINER_METRICS_PORT: "9103"
+      RACON_TRAINER_LOG_LEVEL: INFO
+      RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
+    expose:
+      - "50061"
+      - "9103"
+    volumes:
+      - ${RACON_CHECKPOINTS:-checkpoints}:/var/lib/racon/runs
+      - databases:/var/lib/racon/databases:ro
+    depends_on:
+      redis:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-m", "racon.cli_deploy", "health", "127.0.0.1:50061",
+             "--service", "racon.v1.TrainerService"]
+      interval: 15s
+      timeout: 5s
+      retries: 3
+      start_period: 120s
+    # SIGTERM: the update in progress finishes and a checkpoint is written first.
+    stop_grace_period: 120s
+    restart: on-failure
+
+  worker:
+    <<: *racon
+    profiles: ["train"]
+    build:
+      context: .
+      dockerfile: services/trainer/Dockerfile
+    image: racon-trainer:0.1.0
+    command: ["racon", "trainer", "worker"]
+    environment:
+      RACON_WORKER_TRAINER: trainer:50061
+      RACON_WORKER_TORCH_THREADS: "1"
+      RACON_WORKER_CONNECT_TIMEOUT_S: "300"
+      RACON_WORKER_LOG_LEVEL: INFO
+      RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
+    volumes:
+      - databases:/var/lib/racon/databases:ro
+    depends_on:
+      trainer:
+        condition: service_healthy
+    healthcheck:
+      # Healthy while the trainer lists a worker of this container (name host:pid).
+      test: ["CMD", "python", "-m", "racon.cli_deploy", "health", "trainer:50061", "--worker"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      start_period: 60s
+    stop_grace_period: 30s
+    # A worker exits 0 when the trainer says STOP; it is not restarted then.
+    restart: on-failure
 
 volumes:
   redis-data:
+  checkpoints:
+  databases:

@@ -178,6 +178,9 @@ def train(
         list[str] | None, typer.Option("--set", help="key.sub=value overrides")
     ] = None,
     resume: Annotated[bool, typer.Option(help="continue from the run's last checkpoint")] = False,
+    resume_from: Annotated[
+        Path | None, typer.Option(help="continue from this checkpoint (e.g. a committed one)")
+    ] = None,
     run_dir: Annotated[Path | None, typer.Option(help="run folder (default: out_dir/name)")] = None,
 ) -> None:
     """Train both policies and the discriminator (PPO, end to end) in this process."""
@@ -189,7 +192,11 @@ def train(
         raise _fail(f"bad training config: {exc}") from exc
     trainer = Trainer(cfg, run_dir)
     last = trainer.run_dir / "last.safetensors"
-    if resume and last.exists():
+    if resume_from is not None:
+        if not resume_from.is_file():
+            raise _fail(f"no checkpoint at {resume_from}")
+        last = resume_from
+    if (resume or resume_from is not None) and last.exists():
         trainer.load(last)
         console.print(f"resumed from {last} at iteration {trainer.iteration}")
     log = MetricsLog(trainer.run_dir)
@@ -261,5 +268,10 @@ def evaluate_cmd(
     typer.echo(text)
 
 
-import racon.cli_trainer  # noqa: E402, F401  (mounts `racon trainer serve|worker|status`)
-from racon import cli_controller  # noqa: E402, F401  (mounts `racon controller`, `up`, `drive`, `bench`)
+# Sub-command modules register themselves on ``app`` when imported; they import ``app``
+# from here, so they come last.
+from racon import (  # noqa: E402
+    cli_clients,  # noqa: F401  (racon view, replay, record, gamepad, loadgen)
+    cli_controller,  # noqa: F401  (racon controller, up, drive, bench sim|serve)
+    cli_trainer,  # noqa: F401  (racon trainer serve|worker|status)
+)

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -119,18 +118,6 @@ def controller_serve(
 # --- racon up ---------------------------------------------------------------------------------
 
 
-def _spawn(args: list[str], env: dict) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-c", "from racon.cli import app; app()", *args], env=env
-    )
-
-
-def _healthy(target: str, service: str, timeout_s: float) -> bool:
-    from racon.api.controller_client import wait_healthy
-
-    return asyncio.run(wait_healthy(target, timeout_s=timeout_s, service=service))
-
-
 @app.command("up")
 def up(
     checkpoint: Annotated[
@@ -152,47 +139,76 @@ def up(
         str | None,
         typer.Option("--drive", help="drive a character on this course once healthy, then stop"),
     ] = None,
+    retrievers: Annotated[int, typer.Option(help="retriever replicas")] = 1,
+    controllers: Annotated[int, typer.Option(help="controller replicas")] = 1,
+    redis: Annotated[
+        str | None,
+        typer.Option(help="Redis URL shared by the retrievers (default: a shared folder store)"),
+    ] = None,
+    port_step: Annotated[
+        int, typer.Option(help="replica i listens on each base port + i * port-step")
+    ] = 100,
+    status_file: Annotated[
+        Path | None, typer.Option(help="write the replicas' pids and addresses here (JSON)")
+    ] = None,
 ) -> None:
-    """Start the retriever and the controller as local processes and wait until healthy.
+    """Start the retrievers and the controllers as local processes and wait until healthy.
 
     With ``--drive COURSE`` (the README's main job) a character is driven on the course, its
-    summary printed, and both services stopped.
+    summary printed, and everything stopped. ``--retrievers N --controllers N --redis URL``
+    starts replicas (ports: base + i * port-step); the controllers spread their queries over
+    every retriever. Replicas that die are reported, not restarted.
     """
-    env = {**os.environ}
-    procs: list[tuple[str, subprocess.Popen]] = []
-    retriever_desc = "in-process (inside the controller)"
+    from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet
+
+    redis = redis or os.environ.get("RACON_REDIS_URL") or None
     try:
-        if separate_retriever and _has_command(app, "retriever", "serve"):
-            renv = {
-                **env,
-                "RACON_RETRIEVER_GRPC_PORT": str(retriever_port),
-                "RACON_RETRIEVER_HTTP_PORT": str(retriever_http_port),
-                "RACON_RETRIEVER_PRELOAD": databases,
-            }
-            procs.append(("retriever", _spawn(["retriever", "serve"], renv)))
-            target = f"127.0.0.1:{retriever_port}"
-            if not _healthy(target, "racon.v1.RetrieverService", timeout_s):
-                raise _fail(f"the retriever at {target} did not become healthy")
-            env["RACON_CONTROLLER_RETRIEVER_ADDRESS"] = target
-            retriever_desc = f"grpc://{target} (REST http://127.0.0.1:{retriever_http_port})"
-            console.print(f"[green]retriever[/green] healthy at {retriever_desc}")
-        cenv = {
-            **env,
-            "RACON_CONTROLLER_PORT": str(controller_port),
-            "RACON_CONTROLLER_METRICS_PORT": str(metrics_port),
-            "RACON_CONTROLLER_DATABASES": databases,
-            "RACON_CONTROLLER_SLOTS": str(slots),
-        }
-        if checkpoint is not None:
-            cenv["RACON_CONTROLLER_CHECKPOINT"] = str(checkpoint)
-        procs.append(("controller", _spawn(["controller", "serve"], cenv)))
-        target = f"127.0.0.1:{controller_port}"
-        if not _healthy(target, "racon.v1.ControllerService", timeout_s):
-            raise _fail(f"the controller at {target} did not become healthy")
-        console.print(
-            f"[green]controller[/green] healthy at grpc://{target}, "
-            f"metrics http://127.0.0.1:{metrics_port}/metrics, retriever {retriever_desc}"
+        plan = ReplicaPlan(
+            retrievers=retrievers,
+            controllers=controllers,
+            redis_url=redis,
+            databases=databases,
+            slots=slots,
+            checkpoint=checkpoint,
+            separate_retriever=separate_retriever and _has_command(app, "retriever", "serve"),
+            retriever_port=retriever_port,
+            retriever_http_port=retriever_http_port,
+            controller_port=controller_port,
+            metrics_port=metrics_port,
+            port_step=port_step,
         )
+    except ReplicaError as exc:
+        raise _fail(str(exc)) from exc
+    replicas = ReplicaSet(plan)
+
+    def healthy(r) -> None:
+        if r.role == "retriever":
+            console.print(f"[green]{r.name}[/green] healthy at grpc://{r.grpc} (REST {r.http})")
+        else:
+            console.print(
+                f"[green]{r.name}[/green] healthy at grpc://{r.grpc}, metrics {r.http}, "
+                f"retriever {plan.retriever_target or 'in-process (inside the controller)'}"
+            )
+
+    def exited(r) -> None:
+        console.print(f"[red]{r.name} exited with {r.proc.returncode}[/red]")
+
+    stop = {"now": False}
+
+    def _stop(*_):  # SIGTERM: like Ctrl-C, wherever it arrives (starting, driving, serving)
+        if not stop["now"]:
+            stop["now"] = True
+            raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, _stop)
+        try:
+            replicas.start(timeout_s, on_healthy=healthy)
+        except ReplicaError as exc:
+            raise _fail(str(exc)) from exc
+        if status_file is not None:
+            replicas.write_status(status_file)
+        target = replicas.controllers[0].grpc
         if drive_course is not None:
             segments = _course(drive_course)
             summary = asyncio.run(
@@ -202,31 +218,45 @@ def up(
             )
             typer.echo("\n" + json.dumps(summary))
             return
+        others = "   ".join(c.grpc for c in replicas.controllers[1:])
         console.print(
-            f"drive a character:  racon drive --address {target}   (Ctrl-C here stops both)"
+            f"drive a character:  racon drive --address {target}"
+            + (f"   (other controllers: {others})" if others else "")
+            + "   (Ctrl-C here stops everything)"
         )
-        stop = {"now": False}
-
-        def _stop(*_):
-            stop["now"] = True
-
-        signal.signal(signal.SIGTERM, _stop)
-        while not stop["now"] and all(p.poll() is None for _, p in procs):
-            time.sleep(0.5)
-        for name, p in procs:
-            if p.poll() is not None:
-                console.print(f"[red]{name} exited with {p.returncode}[/red]")
+        replicas.supervise(lambda: stop["now"], on_exit=exited)
+        for r in replicas.exited():
+            exited(r)
     except KeyboardInterrupt:
         pass
     finally:
-        for _, p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for _, p in reversed(procs):
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=20)
-            if p.poll() is None:
-                p.kill()
+        for sig in (signal.SIGINT, signal.SIGTERM):  # let the replicas stop in order
+            signal.signal(sig, signal.SIG_IGN)
+        replicas.stop()
+        if status_file is not None:
+            with contextlib.suppress(OSError):
+                replicas.write_status(status_file)
+
+
+@app.command("health")
+def health(
+    target: Annotated[str, typer.Argument(help="host:port of a racon gRPC server")],
+    service: Annotated[str, typer.Option(help="grpc.health.v1 service name")] = "",
+    worker: Annotated[
+        bool, typer.Option(help="target is a trainer: is a worker of this host listed?")
+    ] = False,
+    timeout_s: Annotated[float, typer.Option(help="deadline of the check")] = 3.0,
+) -> None:
+    """Exit 0 when the server reports SERVING (health checks of containers and scripts)."""
+    from racon.cli_deploy import probe, worker_registered
+
+    ok = (
+        worker_registered(target, timeout_s=timeout_s)
+        if worker
+        else probe(target, service, timeout_s)
+    )
+    typer.echo("SERVING" if ok else "NOT_SERVING")
+    raise typer.Exit(code=0 if ok else 1)
 
 
 # --- racon drive ------------------------------------------------------------------------------

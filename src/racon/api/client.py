@@ -14,7 +14,14 @@ from racon.api.v1 import retriever_pb2 as pb
 from racon.api.v1 import retriever_pb2_grpc as pb_grpc
 from racon.database.features import LOCOMOTION_V1
 from racon.retrieval import retriever as lib
-from racon.runtime.grpc_options import DEFAULT_DEADLINE_S, WATCH_DEADLINE_S, channel_options
+from racon.runtime.grpc_options import (
+    DEFAULT_DEADLINE_S,
+    WATCH_DEADLINE_S,
+    balanced_channel_options,
+    balanced_target,
+)
+
+SERVICE = pb.DESCRIPTOR.services_by_name["RetrieverService"].full_name
 
 ERRORS = {
     cls.__name__: cls
@@ -40,12 +47,19 @@ def translate(err: grpc.RpcError) -> Exception:
 
 
 class GrpcRetriever:
-    """A remote retriever; every call carries a deadline (``timeout_s``)."""
+    """A remote retriever; every call carries a deadline (``timeout_s``).
+
+    ``target`` may name several replicas (``"10.0.0.5:50051,10.0.0.6:50051"``) or a name
+    with several addresses (``dns:///retriever:50051``): calls are spread over the replicas
+    that report SERVING, and a call whose replica dies under it is retried on another
+    (``racon.runtime.grpc_options.balanced_channel_options``)."""
 
     def __init__(self, target: str, timeout_s: float = DEFAULT_DEADLINE_S):
         self.target = target
         self.timeout_s = timeout_s
-        self._channel = grpc.insecure_channel(target, options=channel_options())
+        self._channel = grpc.insecure_channel(
+            balanced_target(target), options=balanced_channel_options(SERVICE, SERVICE)
+        )
         self._stub = pb_grpc.RetrieverServiceStub(self._channel)
 
     def _call(self, method, request, timeout_s: float | None = None):

@@ -25,7 +25,13 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from racon import __version__
 from racon.retrieval.retriever import LocalRetriever, RetrievalError, UnknownDatabase
-from racon.retrieval.store import NAME_PATTERN, DatabaseExists, DatabaseStore, InvalidName
+from racon.retrieval.store import (
+    NAME_PATTERN,
+    DatabaseExists,
+    DatabaseStore,
+    InvalidName,
+    StoreError,
+)
 from racon.retrieval.sync import StoreFollower
 from racon.retrieval.uploads import UploadError, UploadOptions, database_from_upload
 
@@ -94,8 +100,18 @@ PROBLEMS = {
         413: "upload larger than the limit",
         415: "unsupported file type",
         422: "invalid options or malformed files",
+        503: "the registry (Redis) cannot be reached; retry after Retry-After seconds",
     }.items()
 }
+
+
+def _registry_errors() -> tuple[type[Exception], ...]:
+    """Exceptions that mean the store cannot be reached right now (a 503, not a 500)."""
+    try:
+        import redis
+    except ImportError:
+        return (StoreError,)
+    return (StoreError, redis.RedisError)
 
 
 def problem(status: int, slug: str, title: str, detail: str, request: Request | None = None):
@@ -107,6 +123,8 @@ def problem(status: int, slug: str, title: str, detail: str, request: Request | 
         instance=str(request.url.path) if request is not None else None,
     )
     headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+    if status == 503:
+        headers = {"Retry-After": "1"}
     return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM, headers=headers)
 
 
@@ -187,6 +205,14 @@ def create_app(ctx: RestContext) -> FastAPI:
         slug = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
         return problem(exc.status_code, slug, str(exc.detail), str(exc.detail), request)
 
+    async def _registry_down(request: Request, exc: Exception):
+        # Queries go on from memory; writes wait for the registry to come back.
+        detail = f"the database registry cannot be reached: {type(exc).__name__}: {exc}"
+        return problem(503, "registry-unavailable", "Registry unavailable", detail, request)
+
+    for cls in _registry_errors():
+        app.add_exception_handler(cls, _registry_down)
+
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
         parts = [
@@ -226,7 +252,7 @@ def create_app(ctx: RestContext) -> FastAPI:
         status_code=201,
         response_model=Registered,
         dependencies=[Depends(require_admin)],
-        responses={c: PROBLEMS[c] for c in (400, 401, 409, 413, 415, 422)},
+        responses={c: PROBLEMS[c] for c in (400, 401, 409, 413, 415, 422, 503)},
     )
     async def register_database(
         name: Annotated[str, Form(description="database name: a-z, 0-9, '-', '_'")],
@@ -302,7 +328,7 @@ def create_app(ctx: RestContext) -> FastAPI:
         "/databases/{name}",
         response_model=Deleted,
         dependencies=[Depends(require_admin)],
-        responses={c: PROBLEMS[c] for c in (401, 404)},
+        responses={c: PROBLEMS[c] for c in (401, 404, 503)},
     )
     async def delete_database(name: Name) -> Deleted:
         """Remove a database from the registry; every replica stops serving it."""

@@ -97,7 +97,9 @@ class HnswSettings:
     ef_construction: int = 200  # candidate list while building: build time vs graph quality
     ef: int | None = None  # candidate list while searching; None: auto_ef(keys). Raised to k.
     seed: int = 0  # random levels of the graph, fixed so builds are reproducible
-    threads: int = 0  # threads for building and batched searches; 0 = all cores
+    threads: int = 0  # threads for batched searches; 0 = all cores
+    # Builds insert one key at a time: hnswlib's parallel insertion makes the graph depend on
+    # thread timing, and replicas that build the same database must give the same answers.
 
     def ef_for(self, size: int) -> int:
         return self.ef if self.ef is not None else auto_ef(size)
@@ -134,7 +136,7 @@ class HnswIndex:
             ef_construction=self.settings.ef_construction,
             random_seed=self.settings.seed,
         )
-        index.add_items(keys, np.arange(self._size), num_threads=self._threads)
+        index.add_items(keys, np.arange(self._size), num_threads=1)
         self.ef = self.settings.ef_for(self._size)
         index.set_ef(self.ef)
         self._index = index

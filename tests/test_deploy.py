@@ -1,0 +1,658 @@
+"""The deployment files, checked offline (there is no Docker engine or cluster here).
+
+- docker-compose.yml against the compose specification's JSON schema (the copy that the
+  check-jsonschema package ships), and against the code: every RACON_* variable is a setting
+  the service's command reads and its value parses, every port and address is the one the
+  service listens on, every command is a real `racon` command, every service has a health
+  check and starts after what it needs is healthy;
+- services/*/Dockerfile: multi-stage, base images pinned by tag and digest, a non-root user,
+  a health check, the CPU build of torch 2.13.0, ENV/EXPOSE/CMD matching the code, COPY
+  sources present and not excluded by .dockerignore;
+- deploy/k8s/*.yaml against the Kubernetes JSON schemas (kubernetes-validate, strict: no
+  unknown fields), and the same checks against the code as for compose;
+- the replica plan of `racon up --retrievers N --controllers N` and the health probe.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import os
+import re
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from racon.api.v1 import controller_pb2, retriever_pb2, trainer_pb2
+from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet, probe
+from racon.distributed.settings import TrainerSettings, WorkerSettings
+from racon.runtime.grpc_options import balanced_target
+from racon.runtime.settings import RetrieverSettings
+from racon.serving.settings import ControllerSettings
+
+REPO = Path(__file__).resolve().parents[1]
+COMPOSE = REPO / "docker-compose.yml"
+K8S = REPO / "deploy" / "k8s"
+DIGEST = re.compile(r"^[\w./-]+:[\w.-]+@sha256:[0-9a-f]{64}$")
+TORCH_CPU = "pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0"
+
+
+def _service(pb, name: str) -> str:
+    return pb.DESCRIPTOR.services_by_name[name].full_name
+
+
+# What each racon command is: the settings class it reads, the ports it listens on (by
+# setting name) and the grpc.health.v1 service it reports.
+ROLES = {
+    ("retriever", "serve"): (
+        RetrieverSettings,
+        ("grpc_port", "http_port"),
+        _service(retriever_pb2, "RetrieverService"),
+    ),
+    ("controller", "serve"): (
+        ControllerSettings,
+        ("port", "metrics_port"),
+        _service(controller_pb2, "ControllerService"),
+    ),
+    ("trainer", "serve"): (
+        TrainerSettings,
+        ("port", "metrics_port"),
+        _service(trainer_pb2, "TrainerService"),
+    ),
+    ("trainer", "worker"): (WorkerSettings, (), None),
+}
+GRPC_PORT_FIELD = {
+    RetrieverSettings: "grpc_port",
+    ControllerSettings: "port",
+    TrainerSettings: "port",
+}
+OTHER_ENV = {"RACON_DB_PATH"}  # read by racon.database.registry.search_path
+
+
+def _role(command: list[str]):
+    assert command[0] == "racon", command
+    key = tuple(command[1:3])
+    assert key in ROLES, f"not a racon service command: {command}"
+    return ROLES[key]
+
+
+def _env_names(cls: type[BaseModel]) -> dict[str, str]:
+    """Environment variable -> field name, as pydantic-settings reads them."""
+    prefix = cls.model_config.get("env_prefix", "")
+    out = {}
+    for name, info in cls.model_fields.items():
+        out[f"{prefix}{name}".upper()] = name
+        alias = info.validation_alias
+        for choice in getattr(alias, "choices", ()) or ():
+            if isinstance(choice, str) and choice.isupper():
+                out[choice] = name
+    return out
+
+
+def _parse_settings(cls, env: dict[str, str], monkeypatch):
+    """The settings the service would build from exactly ``env``."""
+    for key in list(os.environ):
+        if key.startswith("RACON_"):
+            monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    try:
+        return cls()
+    finally:
+        for key in env:
+            monkeypatch.delenv(key, raising=False)
+
+
+def _check_env(cls, env: dict[str, str], monkeypatch, where: str):
+    names = _env_names(cls)
+    unknown = [k for k in env if k.startswith("RACON_") and k not in names and k not in OTHER_ENV]
+    assert not unknown, f"{where}: {unknown} are not settings of {cls.__name__}"
+    try:
+        return _parse_settings(cls, env, monkeypatch)
+    except ValidationError as exc:
+        raise AssertionError(f"{where}: the settings do not parse: {exc}") from None
+
+
+def _click_command(args: list[str]):
+    """The click command that `racon ARGS` runs, with ARGS parsed by it."""
+    import typer.main
+
+    from racon.cli import app
+
+    cmd = typer.main.get_command(app)
+    rest = list(args)
+    while rest and hasattr(cmd, "commands") and rest[0] in cmd.commands:
+        cmd = cmd.commands[rest.pop(0)]
+    assert not hasattr(cmd, "commands"), f"`racon {' '.join(args)}` is not a command"
+    ctx = cmd.make_context("racon", rest, resilient_parsing=False)
+    return cmd, ctx.params
+
+
+_VAR = re.compile(r"\$\{(\w+)(?::?-([^}]*))?\}")
+
+
+def _interpolate(value: str) -> str:
+    """Compose's ${VAR:-default}, with the defaults (no variable set)."""
+    return _VAR.sub(lambda m: m.group(2) or "", value)
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    address = address.removeprefix("dns:///")
+    if "://" in address:
+        address = address.split("://", 1)[1].split("/", 1)[0]
+    host, _, port = address.rpartition(":")
+    return host, int(port)
+
+
+# --- compose ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+@pytest.fixture(scope="module")
+def compose_schema() -> dict:
+    from check_jsonschema.builtin_schemas import get_builtin_schema
+
+    return get_builtin_schema("vendor.compose-spec")
+
+
+def _racon_services(compose) -> dict[str, dict]:
+    return {n: s for n, s in compose["services"].items() if s.get("command", [""])[0] == "racon"}
+
+
+def test_compose_file_follows_the_compose_specification(compose, compose_schema):
+    validator = jsonschema.Draft202012Validator(
+        compose_schema, format_checker=jsonschema.FormatChecker()
+    )
+    errors = [f"{e.json_path}: {e.message}" for e in validator.iter_errors(compose)]
+    assert errors == []
+    # The schema does catch mistakes: a misspelt key is refused.
+    broken = yaml.safe_load(COMPOSE.read_text())
+    broken["services"]["controller"]["healthcheck"]["intervall"] = "5s"
+    assert list(validator.iter_errors(broken))
+
+
+def test_every_compose_service_has_a_health_check_and_waits_for_healthy_dependencies(compose):
+    services = compose["services"]
+    assert {"redis", "retriever", "controller", "trainer", "worker"} <= set(services)
+    for name, svc in services.items():
+        check = svc.get("healthcheck")
+        assert check and check["test"][0] in ("CMD", "CMD-SHELL"), name
+        assert not check.get("disable"), name
+        for dep, cond in (svc.get("depends_on") or {}).items():
+            assert dep in services, (name, dep)
+            assert cond == {"condition": "service_healthy"}, (name, dep, cond)
+    assert services["retriever"]["depends_on"].keys() == {"redis"}
+    assert services["controller"]["depends_on"].keys() == {"retriever"}
+    assert services["worker"]["depends_on"].keys() == {"trainer"}
+    # The trainer and its workers only with `--profile train`; the rest by default.
+    assert services["trainer"]["profiles"] == ["train"] == services["worker"]["profiles"]
+    assert all("profiles" not in services[n] for n in ("redis", "retriever", "controller"))
+    # Scalable: no fixed container names; the controller publishes a range of host ports.
+    assert all("container_name" not in s for s in services.values())
+    assert "-" in services["controller"]["ports"][0].split(":")[0]
+
+
+def test_compose_redis_is_pinned_and_persistent(compose):
+    redis = compose["services"]["redis"]
+    assert DIGEST.match(redis["image"]), redis["image"]
+    cmd = redis["command"]
+    assert cmd[cmd.index("--appendonly") + 1] == "yes"
+    assert cmd[cmd.index("--appendfsync") + 1] == "always"
+    assert any(v.split(":")[1] == "/data" for v in redis["volumes"])
+
+
+def test_compose_environment_ports_and_commands_are_the_ones_the_services_read(
+    compose, monkeypatch
+):
+    services = compose["services"]
+    racon = _racon_services(compose)
+    assert set(racon) == {"retriever", "controller", "trainer", "worker"}
+    for name, svc in racon.items():
+        cls, port_fields, health_service = _role(svc["command"])
+        _click_command(svc["command"][1:])  # a real command whose arguments parse
+        env = {k: _interpolate(str(v)) for k, v in svc["environment"].items()}
+        s = _check_env(cls, env, monkeypatch, f"compose {name}")
+        listening = {getattr(s, f) for f in port_fields if getattr(s, f) is not None}
+        published = {int(p.split(":")[-1]) for p in svc.get("ports", [])}
+        exposed = {int(p) for p in svc.get("expose", [])}
+        assert published | exposed == listening, (name, published | exposed, listening)
+        # The health check asks this service's own port for its own gRPC service.
+        test = svc["healthcheck"]["test"][1:]
+        assert test[:4] == ["python", "-m", "racon.cli_deploy", "health"], test
+        if health_service is None:  # a worker: the trainer lists it
+            assert test[5:] == ["--worker"]
+            assert _host_port(test[4]) == _host_port(s.trainer)
+        else:
+            assert _host_port(test[4]) == ("127.0.0.1", getattr(s, GRPC_PORT_FIELD[cls]))
+            assert test[test.index("--service") + 1] == health_service
+        # Built from the service's Dockerfile, whose CMD is the same command.
+        build = svc["build"]
+        assert build["context"] == "."
+        docker = _dockerfile(REPO / build["dockerfile"])
+        if name != "worker":
+            assert docker.cmd == svc["command"], (name, docker.cmd)
+        # Redis URLs name the compose Redis and its port.
+        for url in (getattr(s, "redis_url", None),):
+            if url:
+                assert _host_port(url) == ("redis", 6379)
+                assert "--port" not in services["redis"]["command"]
+
+    def settings_of(name):
+        env = {k: _interpolate(str(v)) for k, v in services[name]["environment"].items()}
+        return _parse_settings(_role(services[name]["command"])[0], env, monkeypatch)
+
+    retriever, controller = settings_of("retriever"), settings_of("controller")
+    trainer, worker = settings_of("trainer"), settings_of("worker")
+    assert controller.retriever_address == f"dns:///retriever:{retriever.grpc_port}"
+    assert balanced_target(controller.retriever_address) == controller.retriever_address
+    assert worker.trainer == f"trainer:{trainer.port}"
+    # The controller serves the checkpoint the trainer writes: same volume, same run folder.
+    ctl_mounts = dict(v.rsplit(":", 2)[:2] if v.count(":") > 1 else v.split(":")
+                      for v in map(_interpolate, services["controller"]["volumes"]))  # fmt: skip
+    trn_mounts = dict(v.split(":")[:2] for v in map(_interpolate, services["trainer"]["volumes"]))
+    assert trainer.run_dir is not None and controller.checkpoint is not None
+    assert controller.checkpoint == trainer.run_dir / "last.safetensors"
+    mount = {target: source for source, target in trn_mounts.items()}
+    ctl = {target: source for source, target in ctl_mounts.items()}
+    runs = str(trainer.run_dir.parent)
+    assert mount[runs] == ctl[runs] == "checkpoints" and "checkpoints" in compose["volumes"]
+    # The training config the trainer is given exists (copied into the image from configs/).
+    from racon.rl.train import load_train_config
+
+    cfg_path = services["trainer"]["command"][3]
+    assert cfg_path.startswith("/opt/racon-data/configs/")
+    load_train_config(REPO / "configs" / cfg_path.removeprefix("/opt/racon-data/configs/"))
+    # Every search-path folder exists in the image (COPY) or is a mounted volume.
+    for name, svc in racon.items():
+        db_path = _interpolate(svc["environment"]["RACON_DB_PATH"]).split(":")
+        targets = {v.split(":")[1] for v in map(_interpolate, svc["volumes"])}
+        docker = _dockerfile(REPO / svc["build"]["dockerfile"])
+        assert db_path[0] in docker.copy_targets, (name, db_path)
+        assert all(p in targets or p in docker.copy_targets for p in db_path), (name, db_path)
+
+
+# --- Dockerfiles ------------------------------------------------------------------------------
+
+
+class Dockerfile:
+    """The instructions of a Dockerfile (continuations joined, comments dropped)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        lines, buf = [], ""
+        for raw in path.read_text().splitlines():
+            line = raw.strip()
+            if not buf and (not line or line.startswith("#")):
+                continue
+            if line.startswith("#"):
+                continue
+            if line.endswith("\\"):
+                buf += line[:-1] + " "
+                continue
+            lines.append(buf + line)
+            buf = ""
+        self.instructions = [(ln.split(None, 1)[0].upper(), ln.split(None, 1)[1]) for ln in lines]
+        self.args = {}
+        for op, rest in self.instructions:
+            if op == "ARG" and "=" in rest:
+                key, value = rest.split("=", 1)
+                self.args.setdefault(key, value)
+            if op == "FROM":
+                break
+        stages, current = [], None
+        for op, rest in self.instructions:
+            if op == "FROM":
+                current = {"from": rest, "ops": []}
+                stages.append(current)
+            elif current is not None:
+                current["ops"].append((op, rest))
+        self.stages = stages
+
+    @property
+    def final(self) -> list[tuple[str, str]]:
+        return self.stages[-1]["ops"]
+
+    def base_images(self) -> list[str]:
+        out = []
+        for stage in self.stages:
+            image = stage["from"].split()[0]
+            out.append(re.sub(r"\$\{(\w+)\}", lambda m: self.args[m.group(1)], image))
+        return out
+
+    def ops(self, name: str, stage=None) -> list[str]:
+        ops = self.final if stage is None else stage["ops"]
+        return [rest for op, rest in ops if op == name]
+
+    @property
+    def env(self) -> dict[str, str]:
+        out = {}
+        for rest in self.ops("ENV"):
+            for item in shlex.split(rest):
+                key, _, value = item.partition("=")
+                out[key] = value
+        return out
+
+    @property
+    def cmd(self) -> list[str]:
+        import json
+
+        return json.loads(self.ops("CMD")[-1])
+
+    @property
+    def copy_targets(self) -> set[str]:
+        out = set()
+        for rest in self.ops("COPY"):
+            parts = [p for p in rest.split() if not p.startswith("--")]
+            out.add(parts[-1])
+        return out
+
+    def copy_sources(self) -> list[str]:
+        out = []
+        for stage in self.stages:
+            for rest in self.ops("COPY", stage):
+                if "--from=" in rest:
+                    continue
+                out += [p for p in rest.split() if not p.startswith("--")][:-1]
+        return out
+
+
+def _dockerfile(path: Path) -> Dockerfile:
+    return Dockerfile(path)
+
+
+def _dockerignored(path: str) -> bool:
+    patterns = [
+        ln.strip()
+        for ln in (REPO / ".dockerignore").read_text().splitlines()
+        if ln.strip() and not ln.startswith("#")
+    ]
+    parts = Path(path).parts
+    for pattern in patterns:
+        pattern = pattern.removeprefix("**/")
+        for i in range(len(parts)):
+            if fnmatch.fnmatch("/".join(parts[: i + 1]), pattern) or fnmatch.fnmatch(
+                parts[i], pattern
+            ):
+                return True
+    return False
+
+
+DOCKERFILES = sorted((REPO / "services").glob("*/Dockerfile"))
+
+
+def test_there_is_a_dockerfile_per_service():
+    assert [p.parent.name for p in DOCKERFILES] == ["controller", "retriever", "trainer"]
+
+
+@pytest.mark.parametrize("path", DOCKERFILES, ids=lambda p: p.parent.name)
+def test_dockerfile_is_multi_stage_pinned_non_root_and_health_checked(path, monkeypatch):
+    d = Dockerfile(path)
+    assert len(d.stages) >= 2, "multi-stage"
+    for image in d.base_images():
+        assert DIGEST.match(image), f"{image}: pin a tag and a digest"
+        assert not image.split("@")[0].endswith(":latest")
+    assert d.stages[-1]["from"].split()[-1] == "runtime"
+    # Only the built virtual environment goes into the runtime stage, no compiler.
+    runtime_runs = " ".join(d.ops("RUN"))
+    assert "build-essential" not in runtime_runs and "pip install" not in runtime_runs
+    assert any("--from=build" in c for c in d.ops("COPY"))
+    user = d.ops("USER")
+    assert user and user[-1].split(":")[0] not in ("0", "root"), "a non-root user"
+    checks = d.ops("HEALTHCHECK")
+    assert len(checks) == 1 and " CMD " in f" {checks[0]} "
+    assert d.ops("STOPSIGNAL") == ["SIGTERM"]
+    # ENV, EXPOSE, HEALTHCHECK and CMD agree with the code.
+    cls, port_fields, health_service = _role(d.cmd)
+    _click_command(d.cmd[1:])
+    s = _check_env(cls, {k: v for k, v in d.env.items() if k.startswith("RACON_")},
+                   monkeypatch, str(path))  # fmt: skip
+    exposed = {int(p) for rest in d.ops("EXPOSE") for p in rest.split()}
+    assert exposed == {getattr(s, f) for f in port_fields if getattr(s, f) is not None}
+    check = checks[0].split(" CMD ", 1)[1]
+    assert "python -m racon.cli_deploy health" in check
+    port_var = re.search(r"127\.0\.0\.1:\$\{(\w+)\}", check).group(1)
+    assert int(d.env[port_var]) == getattr(s, GRPC_PORT_FIELD[cls])
+    assert f"--service {health_service}" in check
+    # The search path is the committed databases (copied in) and a folder for more.
+    db_path = d.env["RACON_DB_PATH"].split(":")
+    assert db_path[0] in d.copy_targets
+    # What is copied exists and is not excluded from the build context.
+    for src in d.copy_sources():
+        assert (REPO / src).exists(), src
+        assert not _dockerignored(src), f"{src} is excluded by .dockerignore"
+    for must_stay in ("data/databases/locomotion/manifest.json", "src/racon/cli.py"):
+        assert not _dockerignored(must_stay)
+    for gone in (".venv/bin/python", "runs/x/last.safetensors", ".git/HEAD"):
+        assert _dockerignored(gone)
+
+
+@pytest.mark.parametrize("path", DOCKERFILES, ids=lambda p: p.parent.name)
+def test_torch_is_the_cpu_build_of_2_13_0(path):
+    d = Dockerfile(path)
+    build_runs = d.ops("RUN", d.stages[0])
+    installs = [r for r in build_runs if "pip install" in r]
+    if path.parent.name == "retriever":
+        assert not any("torch" in r or "train]" in r for r in installs)
+        return
+    assert installs[0] == TORCH_CPU, installs
+    assert any("-c constraints.txt" in r and "train" in r for r in installs[1:])
+    assert "torch==2.13.0" in (REPO / "constraints.txt").read_text().split()
+
+
+def test_the_retriever_image_needs_no_torch():
+    code = (
+        "import sys; from racon.cli import app; import racon.runtime.retriever_server; "
+        "import racon.cli_deploy; sys.exit(int('torch' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
+# --- Kubernetes -------------------------------------------------------------------------------
+
+
+def _k8s_docs() -> list[tuple[str, dict]]:
+    out = []
+    for path in sorted(K8S.glob("*.yaml")):
+        if path.name == "kustomization.yaml":
+            continue
+        out += [(path.name, d) for d in yaml.safe_load_all(path.read_text()) if d]
+    return out
+
+
+def _workloads():
+    for name, doc in _k8s_docs():
+        if doc["kind"] in ("Deployment", "StatefulSet", "Job"):
+            yield name, doc, doc["spec"]["template"]["spec"]
+
+
+@pytest.mark.parametrize("version", ["1.29.0", "1.37.0"])
+def test_kubernetes_manifests_follow_the_kubernetes_schemas(version):
+    import kubernetes_validate
+
+    docs = _k8s_docs()
+    assert {d["kind"] for _, d in docs} >= {
+        "Namespace", "Service", "Deployment", "StatefulSet", "Job", "PodDisruptionBudget",
+        "PersistentVolumeClaim",
+    }  # fmt: skip
+    for _, doc in docs:
+        kubernetes_validate.validate(doc, version, strict=True)
+    # Strict validation does refuse unknown fields.
+    _, deployment = next((n, d) for n, d in docs if d["kind"] == "Deployment")
+    bad = yaml.safe_load(yaml.safe_dump(deployment))
+    bad["spec"]["template"]["spec"]["containers"][0]["readinesProbe"] = {"grpc": {"port": 1}}
+    with pytest.raises(kubernetes_validate.ValidationError):
+        kubernetes_validate.validate(bad, version, strict=True)
+
+
+def test_kustomization_lists_every_manifest_and_image():
+    kust = yaml.safe_load((K8S / "kustomization.yaml").read_text())
+    files = {p.name for p in K8S.glob("*.yaml")} - {"kustomization.yaml"}
+    assert set(kust["resources"]) == files
+    images = {c["image"] for _, _, spec in _workloads() for c in spec["containers"]}
+    ours = {i for i in images if not DIGEST.match(i)}
+    assert ours == {i["name"] for i in kust["images"]}
+    compose = yaml.safe_load(COMPOSE.read_text())["services"]
+    assert {s["image"].split(":")[0] for s in _racon_services({"services": compose}).values()} == (
+        ours
+    )
+    assert images - ours == {compose["redis"]["image"]}
+
+
+def test_kubernetes_workloads_have_probes_resources_and_graceful_termination(monkeypatch):
+    services = {d["metadata"]["name"]: d for _, d in _k8s_docs() if d["kind"] == "Service"}
+    claims = {d["metadata"]["name"] for _, d in _k8s_docs() if d["kind"] == "PersistentVolumeClaim"}
+    seen = set()
+    for fname, _, spec in _workloads():
+        assert spec["securityContext"]["runAsNonRoot"] is True, fname
+        assert spec["terminationGracePeriodSeconds"] >= 30, fname  # controllers exit < 25 s
+        for vol in spec.get("volumes", []):
+            if "persistentVolumeClaim" in vol:
+                assert vol["persistentVolumeClaim"]["claimName"] in claims
+        for c in spec["containers"]:
+            assert c["resources"]["requests"].keys() >= {"cpu", "memory"}, c["name"]
+            assert "memory" in c["resources"]["limits"]
+            assert c["securityContext"]["allowPrivilegeEscalation"] is False
+            assert "livenessProbe" in c, c["name"]
+            if c["image"] == "redis" or DIGEST.match(c["image"]):
+                assert c["readinessProbe"]["exec"]["command"] == ["redis-cli", "ping"]
+                continue
+            cls, port_fields, health_service = _role(c["args"])
+            _click_command(c["args"][1:])
+            env = {e["name"]: e["value"] for e in c.get("env", []) if "value" in e}
+            refs = [e["name"] for e in c.get("env", []) if "valueFrom" in e]
+            s = _check_env(cls, {**env, **dict.fromkeys(refs, "x")}, monkeypatch, c["name"])
+            ports = {p["containerPort"]: p["name"] for p in c.get("ports", [])}
+            assert set(ports) == {getattr(s, f) for f in port_fields if getattr(s, f)}
+            seen.add(c["name"])
+            if health_service is None:  # a worker: the trainer lists it
+                probe_cmd = c["livenessProbe"]["exec"]["command"]
+                assert probe_cmd[:4] == ["python", "-m", "racon.cli_deploy", "health"]
+                assert probe_cmd[4] == s.trainer and probe_cmd[5:] == ["--worker"]
+                host, port = _host_port(s.trainer)
+                assert port in {p["port"] for p in services[host]["spec"]["ports"]}
+                continue
+            grpc_port = getattr(s, GRPC_PORT_FIELD[cls])
+            for kind in ("readinessProbe", "startupProbe"):
+                assert c[kind]["grpc"] == {"port": grpc_port, "service": health_service}
+            assert c["livenessProbe"]["grpc"]["port"] == grpc_port
+            for url in (getattr(s, "redis_url", None),):
+                if url:
+                    host, port = _host_port(url)
+                    assert services[host]["spec"]["ports"][0]["port"] == port
+            if cls is ControllerSettings:
+                host, port = _host_port(s.retriever_address)
+                assert s.retriever_address.startswith("dns:///")
+                assert services[host]["spec"]["clusterIP"] == "None"  # every pod's address
+                assert port in {p["port"] for p in services[host]["spec"]["ports"]}
+                mounts = {m["mountPath"] for m in c["volumeMounts"]}
+                assert any(str(s.checkpoint).startswith(m + "/") for m in mounts)
+    assert seen == {"retriever", "controller", "trainer", "worker"}
+
+
+def test_kubernetes_services_select_pods_and_name_their_ports():
+    docs = _k8s_docs()
+    templates = [
+        (d["spec"]["template"]["metadata"]["labels"], d["spec"]["template"]["spec"])
+        for _, d in docs
+        if d["kind"] in ("Deployment", "StatefulSet", "Job")
+    ]
+    for _, svc in docs:
+        if svc["kind"] != "Service":
+            continue
+        pods = [
+            spec for labels, spec in templates if svc["spec"]["selector"].items() <= labels.items()
+        ]
+        assert pods, f"Service {svc['metadata']['name']} selects no pod"
+        names = {p["name"] for c in pods[0]["containers"] for p in c.get("ports", [])}
+        for port in svc["spec"]["ports"]:
+            assert port["targetPort"] in names, (svc["metadata"]["name"], port)
+    heads = {d["metadata"]["name"] for _, d in docs
+             if d["kind"] == "Service" and d["spec"].get("clusterIP") == "None"}  # fmt: skip
+    assert {"retriever", "controller"} <= heads
+    for _, d in docs:
+        if d["kind"] == "PodDisruptionBudget":
+            assert d["spec"]["minAvailable"] == 1
+
+
+# --- racon up with replicas, the health probe ----------------------------------------------
+
+
+def test_replica_plan_gives_each_replica_its_ports_and_every_retriever(monkeypatch):
+    plan = ReplicaPlan(retrievers=2, controllers=3, redis_url="redis://127.0.0.1:6379/0")
+    assert plan.retriever_target == "127.0.0.1:50051,127.0.0.1:50151"
+    assert balanced_target(plan.retriever_target) == "ipv4:127.0.0.1:50051,127.0.0.1:50151"
+    assert [plan.controller_ports(j) for j in range(3)] == [
+        (50052, 9102), (50152, 9202), (50252, 9302)
+    ]  # fmt: skip
+    for i in range(2):
+        s = _check_env(RetrieverSettings, plan.retriever_env(i), monkeypatch, f"retriever {i}")
+        assert (s.grpc_port, s.http_port) == plan.retriever_ports(i)
+        assert s.redis_url == "redis://127.0.0.1:6379/0"
+    for j in range(3):
+        s = _check_env(ControllerSettings, plan.controller_env(j), monkeypatch, f"ctl {j}")
+        assert s.retriever_address == plan.retriever_target
+        assert (s.port, s.metrics_port) == plan.controller_ports(j)
+    single = ReplicaPlan(separate_retriever=False, retrievers=1)
+    assert "RACON_CONTROLLER_RETRIEVER_ADDRESS" not in single.controller_env(0)
+    with pytest.raises(ReplicaError, match="collide"):
+        ReplicaPlan(retrievers=2, controllers=2, port_step=1)  # 50051+1 is the controller
+    with pytest.raises(ReplicaError):
+        ReplicaPlan(retrievers=2, separate_retriever=False)
+    with pytest.raises(ReplicaError):
+        ReplicaPlan(controllers=0)
+
+
+def test_replica_set_fails_fast_when_a_replica_dies_before_it_is_healthy():
+    def spawn(args, env):
+        return subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"])
+
+    replicas = ReplicaSet(ReplicaPlan(retriever_port=1, retriever_http_port=2), spawn=spawn)
+    t0 = time.monotonic()
+    with pytest.raises(ReplicaError, match="exited with 3"):
+        replicas.start(timeout_s=30)
+    assert time.monotonic() - t0 < 10
+    replicas.stop()
+
+
+def test_balanced_target_takes_lists_of_addresses_only():
+    assert balanced_target("127.0.0.1:1") == "127.0.0.1:1"
+    assert balanced_target("dns:///retriever:50051") == "dns:///retriever:50051"
+    assert balanced_target("localhost:1,127.0.0.2:2") == "ipv4:127.0.0.1:1,127.0.0.2:2"
+    assert balanced_target("[::1]:1,[::1]:2") == "ipv6:[::1]:1,[::1]:2"
+    with pytest.raises(ValueError, match="dns:///"):
+        balanced_target("a.example:1,b.example:1")
+    with pytest.raises(ValueError):
+        balanced_target("127.0.0.1:1,[::1]:2")
+
+
+def test_up_command_takes_the_replica_options():
+    _, params = _click_command(
+        ["up", "--retrievers", "2", "--controllers", "2", "--redis", "redis://x:6379/0"]
+    )
+    assert (params["retrievers"], params["controllers"], params["redis"]) == (
+        2, 2, "redis://x:6379/0"
+    )  # fmt: skip
+    _, params = _click_command(["up", "--drive", "demo"])  # the README's `make run`
+    assert params["drive_course"] == "demo" and params["retrievers"] == 1
+
+
+def test_health_probe_says_no_for_a_port_nobody_serves():
+    from racon.serving.bench import free_port
+
+    port = free_port()
+    assert probe(f"127.0.0.1:{port}", timeout_s=1) is False
+    rc = subprocess.run(
+        [sys.executable, "-m", "racon.cli_deploy", "health", f"127.0.0.1:{port}",
+         "--timeout-s", "1"], timeout=60,
+    ).returncode  # fmt: skip
+    assert rc == 1
