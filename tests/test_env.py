@@ -70,8 +70,11 @@ def test_falls_are_detected_and_reset(env):
         env.control_observation()
         res = env.step(np.full((8, 28), 3.0))
         fell |= res.fell
+        # A character that fell this step restarts on its reference, standing.
+        down = np.flatnonzero(res.fell)
+        np.testing.assert_allclose(env.sim.qpos[down], env.reference_state(0, down)[0], atol=1e-5)
+        assert np.all(env.steps[down] == 0) and np.all(env.sim.qpos[down, 2] > 0.4)
     assert fell.any()
-    assert np.all(env.sim.qpos[:, 2] > 0.3)  # every character is standing again or still up
 
 
 def test_non_finite_actions_are_refused(env):

@@ -82,6 +82,24 @@ assert LOCOMOTION_V1.width == 24, (
 
 LAYOUTS = {LOCOMOTION_V1.name: LOCOMOTION_V1}
 
+# Hand-set query weights of the fixed retriever (motion matching, as in DReCon): the
+# goal-driven clip features count most. Measured on the locomotion database with the
+# character put on its reference each step (kinematic), the retrieved speed for commanded
+# 0 / 1 / 2 / 3.5 m/s was 1.02 / 1.06 / 1.39 / 1.69 m/s with unit weights and 0.08 / 0.87 /
+# 1.81 / 4.01 m/s with these. The learnable retriever starts from them too.
+FIXED_RETRIEVAL_WEIGHTS = {"clip_avg_vel": 3.0, "heading_change": 2.0, "end_effectors": 0.3}
+
+
+def weight_vector(named: dict[str, float], layout: FeatureLayout = LOCOMOTION_V1) -> np.ndarray:
+    """(width,) per-feature weights from {feature name: weight}; unnamed features get 1."""
+    unknown = set(named) - set(layout.names)
+    if unknown:
+        raise ValueError(f"layout '{layout.name}' has no features {sorted(unknown)}")
+    w = np.ones(layout.width, dtype=np.float32)
+    for name, sl in layout.slices().items():
+        w[sl] = named.get(name, 1.0)
+    return w
+
 
 def heading_frame(root_pos: np.ndarray, root_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Origin on the floor under the root (..., 3) and the inverse heading rotation (..., 4)."""

@@ -1,7 +1,7 @@
 """A gymnasium-compatible single-character wrapper, for users outside the project.
 
 The agent is the controller (PD residuals around the retrieved reference); retrieval uses
-unit weights on the schedule of the fixed retriever, so the environment is self-contained.
+the fixed retriever's hand-set weights on its schedule, so the environment is self-contained.
 Rewards are the control reward of eq. 3 without the prior (which needs a discriminator):
 ``w_g r_g + w_ref r_ref`` with the default weights of ``racon.rl.train.RewardConfig``.
 """

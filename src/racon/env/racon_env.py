@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from racon.database.clipdb import ClipDatabase
+from racon.database.features import FIXED_RETRIEVAL_WEIGHTS, weight_vector
 from racon.env import observations as obs
 from racon.env import rewards
 from racon.env.goals import GoalConfig, GoalSampler
@@ -41,7 +42,7 @@ class EnvConfig:
     database_probs: tuple[float, ...] = (0.8, 0.2)
     episode_s: float = 10.0
     action_scale_rad: float = 0.5  # PD targets = reference angles + scale * action
-    learnable_retriever: bool = True  # False: unit weights, retrieve every retrieval_interval
+    learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     retrieval_interval: int = 10  # steps between retrievals of the fixed retriever
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
@@ -245,7 +246,7 @@ class RaconEnv:
             )
         else:
             want = self.since_retrieval >= self.cfg.retrieval_interval
-            weights = np.ones((n, 24), dtype=np.float32)
+            weights = np.tile(weight_vector(FIXED_RETRIEVAL_WEIGHTS), (n, 1))
         want = want | exhausted | (self.steps == 0)
         self.retrieved = want
         self.last_weights = weights.astype(np.float32)

@@ -5,8 +5,11 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import torch
 from torch import nn
+
+from racon.database.features import FIXED_RETRIEVAL_WEIGHTS, weight_vector
 
 
 def mlp(sizes: list[int], activation=nn.ReLU) -> nn.Sequential:
@@ -74,7 +77,11 @@ class RetrievalPolicy(nn.Module):
         self.head = mlp([obs_dim, *hidden, weight_dim + 1])
         nn.init.zeros_(self.head[-1].bias)
         self.head[-1].weight.data.mul_(0.01)
-        # Start by retrieving about every 5 steps (6 times a second).
+        # Start from the fixed retriever's hand-set weights (log-weights are the Gaussian's
+        # mean), retrieving about every 5 steps (6 times a second).
+        self.head[-1].bias.data[:weight_dim] = torch.from_numpy(
+            np.log(weight_vector(FIXED_RETRIEVAL_WEIGHTS))[:weight_dim]
+        )
         self.head[-1].bias.data[-1] = math.log(0.2 / 0.8)
         self.log_std = nn.Parameter(torch.full((weight_dim,), init_log_std))
         self.weight_dim = weight_dim
