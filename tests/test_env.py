@@ -91,7 +91,7 @@ def test_gymnasium_wrapper_passes_the_checker():
 
     env = RaconGymEnv(episode_s=2.0)
     check_env(env, skip_render_check=True)
-    obs, _ = env.reset(seed=1)
+    env.reset(seed=1)
     total, steps, done = 0.0, 0, False
     while not done and steps < 100:
         _obs, reward, terminated, truncated, _ = env.step(env.action_space.sample() * 0.0)

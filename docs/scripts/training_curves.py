@@ -13,17 +13,27 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 PANELS = {
     "episode length (s)": ["episode/length_s"],
-    "reward terms": ["reward/goal", "reward/goal_retrieved", "reward/ref_height", "reward/ref_rot",
-                     "reward/ref_avel", "reward/ref_loc"],
+    "reward terms": [
+        "reward/goal",
+        "reward/goal_retrieved",
+        "reward/ref_height",
+        "reward/ref_rot",
+        "reward/ref_avel",
+        "reward/ref_loc",
+    ],
     "prior reward and discriminator": ["reward/prior", "disc_accuracy", "disc_real", "disc_fake"],
     "policy rewards": ["ctrl/reward", "retr/reward"],
     "retrieval rate (per step)": ["retrieval/rate"],
     "samples per second": ["perf/samples_per_s"],
 }
+
+
+def _number(text: str | None) -> float:
+    return float(text) if text not in (None, "") else float("nan")
 
 
 def main() -> None:
@@ -36,14 +46,19 @@ def main() -> None:
     fig, axes = plt.subplots(2, 3, figsize=(15, 7))
     for ax, (title, keys) in zip(axes.flat, PANELS.items(), strict=True):
         for key in keys:
-            values = [float(r[key]) if r.get(key) not in (None, "", "nan") else float("nan") for r in rows]
+            values = [
+                float(r[key]) if r.get(key) not in (None, "", "nan") else float("nan") for r in rows
+            ]
             ax.plot(samples, values, label=key, lw=1)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("million samples", fontsize=8)
         if len(keys) > 1:
             ax.legend(fontsize=7)
-    fig.suptitle(f"{args.run.name}: {len(rows)} iterations, {samples[-1]:.1f} M samples, "
-                 f"{float(rows[-1]['wall_s']) / 60:.0f} min", fontsize=11)
+    fig.suptitle(
+        f"{args.run.name}: {len(rows)} iterations, {samples[-1]:.1f} M samples, "
+        f"{float(rows[-1]['wall_s']) / 60:.0f} min",
+        fontsize=11,
+    )
     fig.tight_layout()
     out = args.out or Path("docs/img") / f"training_{args.run.name}.png"
     out.parent.mkdir(parents=True, exist_ok=True)
