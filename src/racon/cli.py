@@ -212,17 +212,21 @@ def train(
         task = bar.add_task(
             f"training {cfg.name}", total=cfg.iterations, completed=trainer.iteration, info=""
         )
-        for _ in remaining:
-            stats = trainer.iterate()
-            log.write(trainer.iteration, trainer.samples, trainer.wall_s, stats)
-            info = (
-                f"{stats['perf/samples_per_s']:.0f} samples/s  "
-                f"ep {stats['episode/length_s']:.1f}s  "
-                f"goal {stats['reward/goal']:.2f}  disc {stats['disc_accuracy']:.2f}"
-            )
-            bar.update(task, advance=1, info=info)
-            if trainer.iteration % cfg.checkpoint_every == 0:
-                trainer.save()
+        try:
+            for _ in remaining:
+                stats = trainer.iterate()
+                log.write(trainer.iteration, trainer.samples, trainer.wall_s, stats)
+                info = (
+                    f"{stats['perf/samples_per_s']:.0f} samples/s  "
+                    f"ep {stats['episode/length_s']:.1f}s  "
+                    f"goal {stats['reward/goal']:.2f}  disc {stats['disc_accuracy']:.2f}"
+                )
+                bar.update(task, advance=1, info=info)
+                if trainer.iteration % cfg.checkpoint_every == 0:
+                    trainer.save()
+        except KeyboardInterrupt:
+            # Ctrl-C (SIGINT) stops after saving what the finished iterations learned.
+            console.print("interrupted: saving the last finished iteration")
         trainer.save()
     console.print(f"done: {trainer.samples} samples in {trainer.wall_s:.0f} s -> {trainer.run_dir}")
 
