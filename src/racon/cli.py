@@ -225,8 +225,9 @@ def train(
                 if trainer.iteration % cfg.checkpoint_every == 0:
                     trainer.save()
         except KeyboardInterrupt:
-            # Ctrl-C (SIGINT) stops after saving what the finished iterations learned.
-            console.print("interrupted: saving the last finished iteration")
+            # Ctrl-C (SIGINT) saves before stopping; an update cut short mid-way is kept
+            # as it stands (the counters say the last finished iteration).
+            console.print("interrupted: saving the current weights")
         trainer.save()
     console.print(f"done: {trainer.samples} samples in {trainer.wall_s:.0f} s -> {trainer.run_dir}")
 
