@@ -100,3 +100,20 @@ def test_gymnasium_wrapper_passes_the_checker():
         done = terminated or truncated
     assert done and 0 < total / steps <= 1.0
     env.close()
+
+
+def test_goals_start_from_the_reference_unless_a_fresh_start_is_drawn():
+    from racon.env.goals import GoalConfig, GoalSampler
+
+    ref = np.tile([1.0, 0.0], (200, 1))  # the reference walks +x at 1 m/s
+    idx = np.arange(200)
+    db = np.zeros(200, dtype=np.int64)
+    same = GoalSampler(GoalConfig(), ["locomotion"], np.random.default_rng(0), n=200)
+    same.reset(idx, db, ref)
+    np.testing.assert_allclose(same.velocity, ref, atol=1e-12)
+    fresh = GoalSampler(
+        GoalConfig(fresh_start_prob=0.5), ["locomotion"], np.random.default_rng(0), n=200
+    )
+    fresh.reset(idx, db, ref)
+    changed = np.linalg.norm(fresh.velocity - ref, axis=1) > 1e-9
+    assert 60 < changed.sum() < 140  # about half, drawn independently per episode

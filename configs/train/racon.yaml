@@ -6,8 +6,11 @@ env:
   databases: [locomotion, cartwheel]
   database_probs: [0.8, 0.2]
   learnable_retriever: true
+  goals:
+    fresh_start_prob: 0.3  # as a game spawns: the stick points anywhere
 horizon: 32
-iterations: 3000
+iterations: 5000
+max_wall_s: 7080  # the issue's 2 h on 2 cores, less start-up and checkpoint writes
 gamma: 0.97
 policy_hidden: [512, 256]
 critic_hidden: [512, 256]

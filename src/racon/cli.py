@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
@@ -171,6 +172,10 @@ def db_inspect(
         out.print(table)
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 @app.command("train")
 def train(
     config: Annotated[Path | None, typer.Argument(help="training config (YAML)")] = None,
@@ -200,6 +205,8 @@ def train(
         trainer.load(last)
         console.print(f"resumed from {last} at iteration {trainer.iteration}")
     log = MetricsLog(trainer.run_dir)
+    # A run started in the background ignores SIGINT; SIGTERM saves like Ctrl-C does.
+    signal.signal(signal.SIGTERM, _interrupt)
     remaining = range(trainer.iteration, cfg.iterations)
     with Progress(
         TextColumn("{task.description}"),
@@ -224,8 +231,11 @@ def train(
                 bar.update(task, advance=1, info=info)
                 if trainer.iteration % cfg.checkpoint_every == 0:
                     trainer.save()
+                if cfg.max_wall_s is not None and trainer.wall_s >= cfg.max_wall_s:
+                    console.print(f"training time budget of {cfg.max_wall_s:g} s reached")
+                    break
         except KeyboardInterrupt:
-            # Ctrl-C (SIGINT) saves before stopping; an update cut short mid-way is kept
+            # Ctrl-C or SIGTERM saves before stopping; an update cut short mid-way is kept
             # as it stands (the counters say the last finished iteration).
             console.print("interrupted: saving the current weights")
         trainer.save()

@@ -1,8 +1,9 @@
 """Gamepad-like goals: a direction and a speed, resampled during episodes.
 
 A goal holds for a random interval, then jumps to a new direction and speed; some jumps are
-sudden reversals or speed steps (the paper's Fig. 6). Episodes start with the goal the
-reference is already doing, so the first seconds are consistent.
+sudden reversals or speed steps (the paper's Fig. 6). Most episodes start with the goal the
+reference is already doing; a share start with a fresh goal instead, because a game (and
+the evaluation course) spawns a character whose stick points anywhere.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ class GoalConfig:
     default_speed_mps: tuple[float, float] = (0.0, 2.0)  # databases not listed above
     turn_rad: float = np.pi  # new directions within ± this of the current one
     standing_prob: float = 0.1  # share of goals that ask to stand still
+    fresh_start_prob: float = 0.0  # share of episodes that start with a freshly sampled goal
 
 
 class GoalSampler:
@@ -62,6 +64,9 @@ class GoalSampler:
         self.direction[idx] = np.arctan2(reference_velocity[:, 1], reference_velocity[:, 0])
         self.speed[idx] = np.linalg.norm(reference_velocity, axis=1)
         self.timer[idx] = self.rng.uniform(*self.cfg.interval_s, size=idx.size)
+        fresh = idx[self.rng.random(idx.size) < self.cfg.fresh_start_prob]
+        if fresh.size:
+            self.resample(fresh)
 
     def advance(self, dt: float) -> None:
         self.timer -= dt
