@@ -64,7 +64,7 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     horizon: int = 32
     iterations: int = 2000
-    max_wall_s: float | None = None  # stop earlier once training time (summed over resumes) reaches this
+    max_wall_s: float | None = None  # stop once training time, summed over resumes, reaches it
     gamma: float = 0.97
     lam: float = 0.95
     policy_hidden: list = field(default_factory=lambda: [512, 256])
