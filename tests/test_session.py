@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from racon.database import registry
+from racon.database import features, registry
 from racon.retrieval.retriever import LocalRetriever
+from racon.retrieval.store import renamed
 from racon.serving.bench import random_policy
-from racon.serving.controller import Controller, ControllerConfig, NoFreeSlot
+from racon.serving.controller import Controller, ControllerConfig, DatabaseRefused, NoFreeSlot
 from racon.serving.goals import Goal, GoalError, GoalInput, GoalLimits, UnknownDatabaseGoal, resolve
 from racon.serving.session import ErrorEvent, Frame, ReferenceView, Session
 
@@ -238,3 +240,102 @@ def test_physics_mode_pushes_falls_and_no_nan(controller):
         controller.policy = None
         controller.close(s)
         controller.tick()
+
+
+def _with_layout(db, name: str, layout: str):
+    manifest = {**db.manifest, "name": name}
+    manifest["feature_layout"] = {**manifest["feature_layout"], "name": layout}
+    return dataclasses.replace(db, manifest=manifest, _derived={})
+
+
+def test_a_database_added_while_running_keeps_every_frame_index_and_serves_next_step(
+    monkeypatch,
+):
+    cartwheel = registry.load("cartwheel")
+    local = LocalRetriever()
+    local.register("cartwheel", cartwheel)
+    ctl = Controller({"cartwheel": cartwheel}, local, ControllerConfig(slots=2, threads=1))
+    try:
+        s = ctl.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="cartwheel"))
+        for _ in range(3):
+            before = _frame(ctl.tick(), s)
+        old = ctl.env.table
+        late = renamed(registry.load("zombie"), "zombie-late")
+        local.register("zombie-late", late)
+        ctl.add_database(late)
+        # Not before the step that swaps it in: that step is the first to read such a goal.
+        with pytest.raises(UnknownDatabaseGoal):
+            s.update(GoalInput(database="zombie-late"))
+        after = _frame(ctl.tick(), s)
+        table = ctl.env.table
+        assert table is not old and table.names == ["cartwheel", "zombie-late"]
+        # The old frames keep their indices: the character goes on along the same clip.
+        assert table.offsets[0] == old.offsets[0] and table.offsets[1] == old.qpos.shape[0]
+        np.testing.assert_array_equal(table.qpos[: old.qpos.shape[0]], old.qpos)
+        assert not after.retrieved and after.reference.clip_id == before.reference.clip_id
+        assert after.reference.frame_in_clip == before.reference.frame_in_clip + 1
+        assert ctl.database_names == ("cartwheel", "zombie-late")
+        # An existing session and a new one may now name it; the reference follows at the
+        # next retrieval, with the added database's own clips.
+        s.update(GoalInput(database="zombie-late"))
+        for _ in range(40):
+            f = _frame(ctl.tick(), s)
+            if f.retrieved:
+                break
+        assert f.reference.database == "zombie-late" and f.goal.database == "zombie-late"
+        np.testing.assert_allclose(f.qpos, f.reference.qpos, atol=1e-9)
+        new = ctl.open(GoalInput(database="zombie-late"))
+        assert _frame(ctl.tick(), new).reference.database == "zombie-late"
+        # Refused, with the reason, and nothing else changes.
+        with pytest.raises(DatabaseRefused, match="unknown feature layout"):
+            ctl.add_database(_with_layout(cartwheel, "odd", "no-such-layout"))
+        monkeypatch.setitem(features.LAYOUTS, "test-v2", dataclasses.replace(
+            features.LOCOMOTION_V1, name="test-v2"
+        ))  # fmt: skip
+        with pytest.raises(DatabaseRefused, match="feature layout 'test-v2'"):
+            ctl.add_database(_with_layout(cartwheel, "odd", "test-v2"))
+        with pytest.raises(DatabaseRefused, match="served already"):
+            ctl.add_database(late)
+        ctl.tick()
+        assert ctl.database_names == ("cartwheel", "zombie-late") and ctl.env.table is table
+        with pytest.raises(UnknownDatabaseGoal):
+            s.update(GoalInput(database="odd"))
+    finally:
+        ctl.close_all()
+
+
+def test_the_store_follower_adds_new_names_once_and_leaves_served_ones(
+    tmp_path, caplog, monkeypatch
+):
+    from racon.retrieval.store import FileStore
+    from racon.serving.databases import DatabaseFollower
+
+    cartwheel, zombie = registry.load("cartwheel"), registry.load("zombie")
+    local = LocalRetriever()
+    local.register("cartwheel", cartwheel)
+    ctl = Controller({"cartwheel": cartwheel}, local, ControllerConfig(slots=1, threads=1))
+    store = FileStore(tmp_path)
+    try:
+        store.put("cartwheel", cartwheel)  # the retriever's preload: the name served already
+        follower = DatabaseFollower(store, local)
+        assert follower.sync_once(ctl) == []
+        store.put("zombie-late", zombie)
+        with monkeypatch.context() as m:  # stored by a build that knows a layout this one does not
+            m.setitem(features.LAYOUTS, "test-v3", features.LOCOMOTION_V1)
+            store.put("odd", _with_layout(cartwheel, "odd", "test-v3"))
+        assert follower.sync_once(ctl) == ["zombie-late"]
+        assert "zombie-late" in local  # the in-process retriever indexes it first
+        ctl.tick()
+        assert ctl.database_names == ("cartwheel", "zombie-late")
+        assert (
+            follower.refused["odd"][0] == 1
+            and "unknown feature layout" in follower.refused["odd"][1]
+        )
+        # Nothing is offered twice; a new version of a served name is logged, not applied.
+        store.put("cartwheel", zombie, replace=True)
+        assert follower.sync_once(ctl) == [] and follower.sync_once(ctl) == []
+        assert ctl.database_names == ("cartwheel", "zombie-late")
+        assert "cartwheel v2 is stored; v1 is served until a restart" in caplog.text
+    finally:
+        store.close()
+        ctl.close_all()

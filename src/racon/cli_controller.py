@@ -97,6 +97,12 @@ def controller_serve(
     retriever: Annotated[
         str | None, typer.Option(help="retriever host:port (default: in-process)")
     ] = None,
+    redis: Annotated[
+        str | None, typer.Option(help="Redis URL: the retriever's store, the policy registry")
+    ] = None,
+    policy_run: Annotated[
+        str | None, typer.Option(help="serve the newest policy this run publishes to Redis")
+    ] = None,
 ) -> None:
     """Serve characters: Drive streams at 30 Hz, health, reflection, /metrics."""
     from racon.api.controller_server import ControllerProcess
@@ -110,6 +116,8 @@ def controller_serve(
         databases=databases,
         checkpoint=checkpoint,
         retriever_address=retriever,
+        redis_url=redis,
+        policy_run=policy_run,
     )
     setup_logging(s.log_level)
     asyncio.run(ControllerProcess(s).serve_forever())

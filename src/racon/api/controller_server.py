@@ -2,8 +2,10 @@
 and the gRPC server (with health and reflection), plus Prometheus metrics.
 
 Start-up order: load the databases (search path), connect to the retriever service (or
-build an in-process one), build the controller, load the checkpoint if there is one,
-start the clock, listen; health turns SERVING once all of that is done. SIGTERM or SIGINT:
+build an in-process one), add what the retriever's store holds (when one is set), build the
+controller, load the checkpoint or the newest published policy if there is one, start the
+clock, listen; health turns SERVING once all of that is done. Then the store and the policy
+registry are followed while the controller runs. SIGTERM or SIGINT:
 health turns NOT_SERVING, no new sessions, the clock stops, every stream ends with OK,
 then the server stops.
 """
@@ -23,10 +25,13 @@ from racon.api.controller_service import SERVICE_NAME, ControllerService
 from racon.api.v1 import controller_pb2_grpc
 from racon.database import registry
 from racon.database.clipdb import DatabaseError
+from racon.retrieval.store import open_store
 from racon.runtime.grpc_server import GrpcServer, start_grpc_server
 from racon.serving.controller import Controller, ControllerConfig
+from racon.serving.databases import DatabaseFollower
 from racon.serving.hub import ControllerHub
 from racon.serving.metrics import ControllerMetrics
+from racon.serving.published import PolicyFeed
 from racon.serving.settings import ControllerSettings
 
 log = logging.getLogger(__name__)
@@ -80,6 +85,8 @@ class ControllerProcess:
     port: int = 0
     metrics_port: int = 0
     retriever_description: str = ""
+    follower: DatabaseFollower | None = None
+    feed: PolicyFeed | None = None
     _retriever: object = None
     _http: object = None
 
@@ -90,6 +97,17 @@ class ControllerProcess:
         self._retriever, self.retriever_description = await asyncio.to_thread(
             connect_retriever, s, databases
         )
+        if s.redis_url or s.store_dir:
+            store = await asyncio.to_thread(
+                open_store,
+                s.redis_url,
+                s.store_dir,
+                **({"prefix": s.redis_prefix} if s.redis_url else {}),
+            )
+            log.info("following the database store: %s", store.describe())
+            self.follower = DatabaseFollower(store, self._retriever, s.registry_poll_s)
+            stored = await asyncio.to_thread(self.follower.new_databases, databases)
+            databases.update({db.name: db for db in stored})
         config = ControllerConfig(
             slots=s.slots,
             threads=s.threads,
@@ -105,6 +123,13 @@ class ControllerProcess:
                     await self.hub.load_policy(s.checkpoint)
             if s.checkpoint_poll_s > 0:
                 self.hub.watch_checkpoint(s.checkpoint, s.checkpoint_poll_s)
+        if s.policy_run:
+            self.feed = await asyncio.to_thread(
+                PolicyFeed, s.redis_url, s.policy_run, s.policy_prefix
+            )
+            await self.hub.follow_published(self.feed, s.registry_poll_s)
+        if self.follower is not None:
+            self.follower.start(self.controller)
         service = ControllerService(self.hub, self.retriever_description)
         self.grpc = await start_grpc_server(
             [(controller_pb2_grpc.add_ControllerServiceServicer_to_server, service)],
@@ -139,6 +164,10 @@ class ControllerProcess:
             await self.grpc.set_serving(False)
         if self.hub is not None:
             await self.hub.stop()  # streams end with OK here
+        if self.follower is not None:
+            await asyncio.to_thread(self.follower.stop)
+        if self.feed is not None:
+            self.feed.close()
         if self.grpc is not None:
             await self.grpc.stop()
         if self._http is not None:

@@ -20,10 +20,15 @@ and then either
 
 Slots without a session are parked: they never retrieve and are put back on their parked
 pose after each physics step, so they cost a little simulation and nothing else.
+
+Databases can be added while the controller runs (:meth:`Controller.add_database`): the new
+frame table is built off the clock and swapped in between two steps, with the new frames
+after the old ones, so every frame index a character holds keeps pointing at the same frame.
 """
 
 from __future__ import annotations
 
+import tempfile
 import threading
 import time
 import uuid
@@ -32,11 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-from racon.database.clipdb import ClipDatabase
-from racon.env.racon_env import EnvConfig, RaconEnv, fallen
+from racon.database.clipdb import ClipDatabase, DatabaseError
+from racon.database.features import LOCOMOTION_V1
+from racon.env.racon_env import EnvConfig, FrameTable, RaconEnv, fallen
 from racon.motion import quat
 from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
-from racon.rl.checkpoint import ENV_FIELDS, Policy, load_policy
+from racon.rl.checkpoint import ENV_FIELDS, Policy, PolicyLoadError, load_policy
 from racon.serving.goals import Goal, GoalInput, GoalLimits, resolve
 from racon.serving.session import Frame, ReferenceView, Session
 from racon.sim.humanoid import layout
@@ -51,6 +57,43 @@ class NoFreeSlot(RuntimeError):
 
 class ShuttingDown(RuntimeError):
     """The controller no longer opens sessions."""
+
+
+class DatabaseRefused(ValueError):
+    """A database the controller cannot serve; the message says why."""
+
+
+def check_database(db: ClipDatabase) -> None:
+    """DatabaseRefused unless the controller's queries (``raw_query``, locomotion-v1) can be
+    answered from ``db``'s keys."""
+    try:
+        layout = db.layout
+    except DatabaseError as exc:
+        raise DatabaseRefused(str(exc)) from None
+    if (layout.name, layout.width) != (LOCOMOTION_V1.name, LOCOMOTION_V1.width):
+        raise DatabaseRefused(
+            f"database '{db.name}' has feature layout '{layout.name}' ({layout.width} wide); "
+            f"the controller queries '{LOCOMOTION_V1.name}' ({LOCOMOTION_V1.width} wide)"
+        )
+
+
+def _frame_owners(table: FrameTable) -> tuple[np.ndarray, np.ndarray]:
+    """For each table frame: the clip of its database it starts (-1: none), its database."""
+    clip_of_frame = np.full(table.qpos.shape[0], -1, dtype=np.int64)
+    for d, db in enumerate(table.dbs):
+        clip_of_frame[table.clip_start(d, np.arange(db.num_clips))] = np.arange(db.num_clips)
+    db_of_frame = np.repeat(np.arange(len(table.dbs)), [db.qpos.shape[0] for db in table.dbs])
+    return clip_of_frame, db_of_frame
+
+
+@dataclass(frozen=True)
+class _Catalogue:
+    """Everything a step reads about the databases, swapped in whole between two steps."""
+
+    table: FrameTable
+    limits: GoalLimits
+    clip_of_frame: np.ndarray
+    db_of_frame: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -94,16 +137,8 @@ class Controller:
         self.env = RaconEnv(env_cfg, databases, retriever, seed=config.seed)
         self.retriever = retriever
         self.rng = np.random.default_rng(config.seed + 7)
-        goals = env_cfg.goals
-        self.limits = GoalLimits(
-            databases=names,
-            max_speed_mps=config.max_speed_mps,
-            max_impulse_mps=config.max_impulse_mps,
-            top_speed_mps={
-                n: float(goals.speed_mps.get(n, goals.default_speed_mps)[1]) for n in names
-            },
-            default_top_speed_mps=float(goals.default_speed_mps[1]),
-        )
+        self._goal_config = env_cfg.goals
+        self.limits = self._goal_limits(names)
         self._base_env = {k: getattr(env_cfg, k) for k in ENV_FIELDS}
         self.control_hz = self.env.sim.config.control_hz
         n = config.slots
@@ -117,6 +152,7 @@ class Controller:
         self._applied: Policy | None = None
         self._lock = threading.Lock()
         self._load_lock = threading.Lock()
+        self._add_lock = threading.Lock()  # one database addition at a time
         self._free = list(range(n - 1, -1, -1))
         self._opening: list[Session] = []
         self._closing: list[Session] = []
@@ -125,15 +161,12 @@ class Controller:
         self.active = np.zeros(n, dtype=bool)
         self.tick_count = 0
         # Which clip of which database each table frame starts (-1: not a clip start).
-        table = self.env.table
-        self._clip_of_frame = np.full(table.qpos.shape[0], -1, dtype=np.int64)
-        for d, db in enumerate(table.dbs):
-            self._clip_of_frame[table.clip_start(d, np.arange(db.num_clips))] = np.arange(
-                db.num_clips
-            )
-        self._db_of_frame = np.repeat(
-            np.arange(len(table.dbs)), [db.qpos.shape[0] for db in table.dbs]
+        self._clip_of_frame, self._db_of_frame = _frame_owners(self.env.table)
+        # The newest catalogue (what additions build on) and the one waiting for the step.
+        self._latest = _Catalogue(
+            self.env.table, self.limits, self._clip_of_frame, self._db_of_frame
         )
+        self._pending: _Catalogue | None = None
         self.ref_clip = np.zeros(n, dtype=np.int64)
         self.ref_start = np.zeros(n, dtype=np.int64)
         # Park every slot on the first clip of the first database.
@@ -185,20 +218,96 @@ class Controller:
         with self._lock:
             self._shutting_down = True
 
+    # --- databases (any thread) ----------------------------------------------------------
+
+    def _goal_limits(self, names: tuple[str, ...]) -> GoalLimits:
+        goals, cfg = self._goal_config, self.config
+        return GoalLimits(
+            databases=names,
+            max_speed_mps=cfg.max_speed_mps,
+            max_impulse_mps=cfg.max_impulse_mps,
+            top_speed_mps={
+                n: float(goals.speed_mps.get(n, goals.default_speed_mps)[1]) for n in names
+            },
+            default_top_speed_mps=float(goals.default_speed_mps[1]),
+        )
+
+    def add_database(self, db: ClipDatabase) -> None:
+        """Serve ``db`` under its name from the next step on, or raise DatabaseRefused.
+
+        The frame table is rebuilt here, on the caller's thread, and swapped in by the step
+        (like sessions opening). The new frames go after the existing ones, so the offsets
+        of the databases served, and every reference frame a character holds, do not move.
+        """
+        check_database(db)
+        with self._add_lock:
+            base = self._latest
+            if db.name in base.limits.databases:
+                raise DatabaseRefused(f"database '{db.name}' is served already")
+            table = FrameTable([*base.table.dbs, db])
+            catalogue = _Catalogue(
+                table, self._goal_limits((*base.limits.databases, db.name)), *_frame_owners(table)
+            )
+            self._latest = catalogue
+            with self._lock:
+                self._pending = catalogue
+
+    def _apply_databases(self) -> None:
+        with self._lock:
+            catalogue, self._pending = self._pending, None
+            if catalogue is None:
+                return
+            # Goals naming the new database are accepted from here on; the step that reads
+            # them runs after this swap.
+            self.limits = catalogue.limits
+            for s in (*self._sessions.values(), *self._opening):
+                s.limits = catalogue.limits
+        env = self.env
+        env.table = catalogue.table
+        env.goals.db_names = catalogue.table.names
+        # RaconEnv.reset (training's random episode starts) never picks an added database.
+        added = len(catalogue.table.dbs) - env.db_probs.size
+        env.db_probs = np.append(env.db_probs, np.zeros(added))
+        self._clip_of_frame, self._db_of_frame = catalogue.clip_of_frame, catalogue.db_of_frame
+
     # --- policies (any thread) -----------------------------------------------------------
 
     def load_checkpoint(self, path: str | Path) -> Policy:
         """Load and swap in a checkpoint; on any failure the serving policy stays."""
+        return self._swap(str(path), lambda: self._load_file(path))
+
+    def load_policy_bytes(self, blob: bytes, source: str) -> Policy:
+        """Load and swap in a policy's safetensors bytes (a version the trainer published);
+        ``source`` names them in the status and in errors. On failure the policy stays."""
+
+        def load() -> Policy:
+            # load_policy reads files (safetensors, never a pickle) and makes every check a
+            # checkpoint gets; the published bytes are such a file's contents.
+            with tempfile.TemporaryDirectory(prefix="racon-policy-") as tmp:
+                path = Path(tmp) / "policy.safetensors"
+                path.write_bytes(blob)
+                try:
+                    policy = self._load_file(path)
+                except PolicyLoadError as exc:
+                    raise PolicyLoadError(str(exc).replace(str(path), source)) from None
+            return replace(policy, path=source)
+
+        return self._swap(source, load)
+
+    def _load_file(self, path: str | Path) -> Policy:
+        return load_policy(path, self.control_dim, self.retrieval_dim, self.env.sim.nu)
+
+    def _swap(self, source: str, load) -> Policy:
         with self._load_lock:
             try:
-                policy = load_policy(path, self.control_dim, self.retrieval_dim, self.env.sim.nu)
+                policy = load()
             except Exception as exc:
                 self.last_policy_error = str(exc)
                 raise
             self.generation += 1
             policy = replace(policy, generation=self.generation)
             self.policy = policy
-            self.checkpoint_path = str(path)
+            self.checkpoint_path = source
             self.last_policy_error = ""
             return policy
 
@@ -273,6 +382,7 @@ class Controller:
         if scheduled_unix_s is None:
             scheduled_unix_s = time.time()
         env, sim = self.env, self.env.sim
+        self._apply_databases()
         self._admit()
         policy = self.policy
         self._apply_policy_settings(policy)

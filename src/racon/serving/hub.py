@@ -26,6 +26,7 @@ from racon.rl.checkpoint import Policy
 from racon.serving.controller import Controller, ShuttingDown
 from racon.serving.goals import GoalError, GoalInput
 from racon.serving.metrics import ControllerMetrics
+from racon.serving.published import PolicyFeed, PublishedVersion
 from racon.serving.session import ErrorEvent, Frame, Session
 
 log = logging.getLogger(__name__)
@@ -47,6 +48,8 @@ class ControllerHub:
         self._stopped = False
         self._task: asyncio.Task | None = None
         self._watch_task: asyncio.Task | None = None
+        self._feed_task: asyncio.Task | None = None
+        self._feed_error = ""  # logged once until the registry answers again
         self.last_result = None
 
     # --- the clock -----------------------------------------------------------------------
@@ -58,7 +61,7 @@ class ControllerHub:
         """Open no more sessions, stop the clock, end every stream cleanly."""
         self._stopped = True
         self.controller.shut_down()
-        for task in (self._task, self._watch_task):
+        for task in (self._task, self._watch_task, self._feed_task):
             if task is not None:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -121,13 +124,20 @@ class ControllerHub:
 
     async def load_policy(self, path: str | Path) -> Policy:
         """Load a checkpoint off the loop; streams go on; a failure keeps the old policy."""
+        return await self._load(str(path), self.controller.load_checkpoint, path)
+
+    async def load_published(self, blob: bytes, source: str) -> Policy:
+        """Load a published version's bytes, like :meth:`load_policy`."""
+        return await self._load(source, self.controller.load_policy_bytes, blob, source)
+
+    async def _load(self, what: str, load, *args) -> Policy:
         try:
-            policy = await asyncio.to_thread(self.controller.load_checkpoint, path)
+            policy = await asyncio.to_thread(load, *args)
         except Exception as exc:
             self.metrics.policy_loads.labels("failed").inc()
             log.warning(
-                "checkpoint %s not loaded, still serving %s: %s",
-                path,
+                "policy %s not loaded, still serving %s: %s",
+                what,
                 self.controller.status()["policy_version"],
                 exc,
             )
@@ -154,6 +164,37 @@ class ControllerHub:
                 with contextlib.suppress(Exception):
                     await self.load_policy(path)
             await asyncio.sleep(poll_s)
+
+    async def follow_published(self, feed: PolicyFeed, poll_s: float) -> None:
+        """Serve the newest version ``feed`` holds now, then each one published later."""
+        seen = await self._load_newest(feed, None)
+        self._feed_task = asyncio.create_task(self._follow(feed, poll_s, seen))
+
+    async def _load_newest(
+        self, feed: PolicyFeed, seen: PublishedVersion | None
+    ) -> PublishedVersion | None:
+        """Load the newest version unless it is ``seen``; returns the one now seen. Each
+        version is tried once: one that does not load is not retried (the old one serves)."""
+        try:
+            newest = await asyncio.to_thread(feed.latest)
+            if newest is None or newest == seen:
+                self._feed_error = ""
+                return seen
+            blob = await asyncio.to_thread(feed.fetch, newest)
+        except Exception as exc:  # Redis away or mid-change: the next wake tries again
+            if str(exc) != self._feed_error:
+                self._feed_error = str(exc)
+                log.warning("policy registry of run '%s': %s", feed.run, exc)
+            return seen
+        self._feed_error = ""
+        with contextlib.suppress(Exception):  # logged and counted by _load
+            await self.load_published(blob, newest.key)
+        return newest
+
+    async def _follow(self, feed: PolicyFeed, poll_s: float, seen) -> None:
+        while not self._stopped:
+            await asyncio.to_thread(feed.wait, poll_s)
+            seen = await self._load_newest(feed, seen)
 
     # --- streams -------------------------------------------------------------------------
 

@@ -9,8 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, field_validator
+from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from racon.distributed.publish import DEFAULT_PREFIX
 
 
 class ControllerSettings(BaseSettings):
@@ -40,6 +42,25 @@ class ControllerSettings(BaseSettings):
     checkpoint_poll_s: float = Field(
         5.0, ge=0, le=3600, description="re-check the checkpoint file this often (0: never)"
     )
+    redis_url: str | None = Field(
+        None,
+        validation_alias=AliasChoices("redis_url", "RACON_CONTROLLER_REDIS_URL", "RACON_REDIS_URL"),
+        description="Redis URL: follow the retriever's database store there, and with "
+        "policy_run the trainer's policy versions",
+    )
+    redis_prefix: str = Field(
+        "racon:", description="key prefix of the retriever's store (its REDIS_PREFIX)"
+    )
+    store_dir: Path | None = Field(
+        None, description="the retriever's folder store to follow when there is no Redis"
+    )
+    policy_run: str | None = Field(
+        None, description="serve the newest policy version this training run publishes"
+    )
+    policy_prefix: str = Field(DEFAULT_PREFIX, description="prefix of the policy keys in Redis")
+    registry_poll_s: float = Field(
+        1.0, gt=0, le=60, description="re-check the store and the policy registry this often"
+    )
     max_speed_mps: float = Field(5.0, gt=0, le=20, description="fastest goal speed accepted")
     max_impulse_mps: float = Field(3.0, ge=0, le=20, description="longest push, m/s")
     first_goal_timeout_s: float = Field(10.0, gt=0, description="wait for a stream's first goal")
@@ -59,3 +80,9 @@ class ControllerSettings(BaseSettings):
         if not value:
             raise ValueError("name at least one database")
         return value
+
+    @model_validator(mode="after")
+    def _policy_run_needs_redis(self):
+        if self.policy_run and not self.redis_url:
+            raise ValueError("policy_run is read from Redis: set redis_url too")
+        return self
