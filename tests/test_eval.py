@@ -49,3 +49,152 @@ def test_broken_checkpoint_is_a_clear_error(tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(PolicyLoadError, match="not a readable safetensors file"):
         load_policy(bad)
+
+
+# --- distribution metrics ------------------------------------------------------------------
+
+
+def test_frechet_distance_of_gaussians_by_hand():
+    from racon.eval.motion_stats import frechet_distance
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(20000, 2))
+    assert frechet_distance(x, x) == pytest.approx(0.0, abs=1e-9)
+    # Shifted mean: |mu|^2 = 9; scaled spread N(0, 4 I): tr(I + 4I - 2*2I) = 2.
+    assert frechet_distance(x, x + np.array([3.0, 0.0])) == pytest.approx(9.0, rel=0.02)
+    assert frechet_distance(x, 2.0 * rng.normal(size=(20000, 2))) == pytest.approx(2.0, abs=0.1)
+    assert np.isnan(frechet_distance(x[:1], x))
+
+
+def test_multimodality_is_the_mean_distance_within_a_signal():
+    from racon.eval.motion_stats import multimodality, speed_groups
+
+    # Group 0: two points 2 apart; group 1: two points 4 apart; a lone point counts nowhere.
+    emb = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 0.0], [0.0, 4.0], [9.0, 9.0]])
+    groups = np.array([0, 0, 1, 1, 2])
+    assert multimodality(emb, groups, 50, np.random.default_rng(0)) == pytest.approx(3.0)
+    np.testing.assert_array_equal(speed_groups([0.2, 0.5, 1.74, 3.5]), [0, 1, 3, 7])
+
+
+def test_windows_never_cover_a_dead_frame_or_cross_motions():
+    from racon.eval.motion_stats import WINDOW_FRAMES, motion_windows, windows
+
+    states = np.arange(100.0)[:, None, None] * np.ones((1, 2, 3))
+    alive = np.ones((100, 2), dtype=bool)
+    alive[50:, 1] = False  # episode 1 fell at step 50
+    win, where = windows(states, alive, stride=10)
+    assert win.shape[1:] == (WINDOW_FRAMES, 3)
+    assert all(t + WINDOW_FRAMES <= 50 for e, t in where if e == 1)
+    assert {tuple(w) for w in where if w[0] == 0} == {(0, t) for t in range(0, 71, 10)}
+    frames = np.arange(80.0)[:, None]
+    mw = motion_windows(frames, np.array([0, 40]), np.array([40, 40]), stride=5)
+    # Two motions of 40 frames: windows start at 0, 5, 10 in each; none straddles frame 40.
+    assert len(mw) == 6 and all((w[-1, 0] < 40) == (w[0, 0] < 40) for w in mw)
+
+
+def test_kinematic_features_read_the_documented_columns():
+    from racon.eval.motion_stats import WINDOW_FRAMES, kinematic_features
+
+    win = np.zeros((1, WINDOW_FRAMES, 53))
+    win[..., 0] = 0.9  # height
+    win[..., 4] = np.linspace(1.0, 3.0, WINDOW_FRAMES)  # forward speed ramps 1 -> 3 m/s
+    feats = kinematic_features(win)
+    assert feats.shape == (1, 64)
+    assert feats[0, 0] == pytest.approx(0.9) and feats[0, 1] == pytest.approx(2.0)
+
+
+def test_database_switch_course_and_its_segments():
+    from racon.eval.courses import database_switch, segments
+
+    c = database_switch(3, seconds=9.0, order=(0, 1, 0))
+    assert segments(c.database) == [(0, 0, 90), (1, 90, 180), (0, 180, 270)]
+    assert np.all(c.direction == c.direction[0]) and np.all(c.speed == 1.0)
+
+
+def test_encoder_trains_on_real_windows_and_round_trips(tmp_path):
+    from racon.database import registry
+    from racon.eval import encoder as enc
+
+    dbs = {n: registry.load(n) for n in ("cartwheel", "zombie")}
+    trained = enc.train_encoder(dbs, epochs=3, seed=0)
+    # Held-out takes of both styles are told apart even after three epochs.
+    assert min(trained.info["val_accuracy_by_database"].values()) > 0.8
+    path = tmp_path / "enc.safetensors"
+    enc.save_encoder(trained, path)
+    again = enc.load_encoder(path)
+    win = enc.real_windows(dbs["zombie"], stride=50)
+    np.testing.assert_allclose(enc.embed(again.encoder, win), enc.embed(trained.encoder, win))
+    (tmp_path / "junk.safetensors").write_bytes(b"junk")
+    with pytest.raises(enc.EncoderError, match="not a readable"):
+        enc.load_encoder(tmp_path / "junk.safetensors")
+
+
+def test_the_committed_encoder_loads_and_separates_styles():
+    from racon.database import registry
+    from racon.eval import encoder as enc
+    from racon.eval.motion_stats import frechet_distance
+
+    trained = enc.load_encoder(enc.DEFAULT_PATH)
+    assert trained.databases == ["locomotion", "cartwheel", "zombie"]
+    emb = {
+        n: enc.embed(trained.encoder, enc.real_windows(registry.load(n), stride=5))
+        for n in ("locomotion", "zombie")
+    }
+    loco = emb["locomotion"]
+    within = frechet_distance(loco[::2], loco[1::2])
+    assert frechet_distance(loco, emb["zombie"]) > 10 * within
+
+
+def test_film_places_the_reference_beside_the_character():
+    from racon.eval.film import beside, moments
+
+    q = np.zeros(35)
+    q[3] = 1.0  # facing +x
+    ref = np.zeros(35)
+    ref[2], ref[3] = 0.8, 1.0
+    moved = beside(q, ref, offset_m=1.2)
+    np.testing.assert_allclose(moved[:3], [-1.2, 0.0, 0.8])
+    db = np.array([0] * 10 + [1] * 10)
+    alive = np.ones(20, dtype=bool)
+    alive[15:] = False
+    picks = moments(db, alive, per_segment=2)
+    assert len(picks) == 4 and all(alive[t] for t in picks)
+    assert sum(t < 10 for t in picks) == 2
+
+
+def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
+    import json
+
+    import yaml
+
+    from racon.eval.report import build
+
+    results = tmp_path / "results"
+    (results / "eval" / "racon").mkdir(parents=True)
+    methods = [
+        {"name": "racon", "label": "RACon", "role": "method", "config": "c.yaml",
+         "checkpoint": "models/racon/last.safetensors"},
+        {"name": "amp", "label": "AMP", "role": "baseline", "config": "a.yaml",
+         "checkpoint": "models/amp/last.safetensors"},
+    ]  # fmt: skip
+    (results / "methods.yaml").write_text(yaml.safe_dump({"methods": methods}))
+    seg = {"database": "locomotion", "start_s": 0.0, "end_s": 20.0, "windows": 10,
+           "alive_at_start": 50, "falls": 1, "trate": 0.02, "tilt_max_deg_median": 12.0,
+           "fid": {"encoder": {"locomotion": 3.21}, "kinematic": {"locomotion": 0.5}}}  # fmt: skip
+    result = {
+        "trate": 0.04, "len": 0.97, "mve_mps": 0.55, "mve_reference_mps": 0.4,
+        "speed_error_after_step_dt_s": 0.1, "speed_error_after_step_mps": [1.0, 0.5, None],
+        "databases": ["locomotion"], "segments": [seg],
+        "multimodality": {"encoder": {"generated": 4.0, "real": {"locomotion": 5.0}},
+                          "kinematic": {"generated": 1.0, "real": {"locomotion": 1.2}}},
+        "real_fid_halves": {"encoder": {"locomotion": 0.7}, "kinematic": {"locomotion": 0.1}},
+    }  # fmt: skip
+    (results / "eval" / "racon" / "speed_steps.json").write_text(json.dumps(result))
+    out = tmp_path / "docs" / "results.md"
+    out.parent.mkdir()
+    build(results, out, tmp_path)
+    page = out.read_text()
+    assert "| RACon | 0.55 | 4 % | 97 % | 3.21 | 0.50 | 4.00 |" in page
+    assert "| AMP | not measured |" in page
+    assert "| Real motion (locomotion) | – | – | – | 0.70 | 0.10 | 5.00 |" in page
+    assert (tmp_path / "docs" / "img" / "results_speed_response.png").stat().st_size > 1000

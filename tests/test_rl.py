@@ -10,9 +10,11 @@ import torch
 from typer.testing import CliRunner
 
 from racon.cli import app
+from racon.rl.checkpoint import load_policy
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Discriminator
 from racon.rl.ppo import gae
+from racon.rl.train import load_train_config
 
 
 def test_gae_by_hand():
@@ -81,3 +83,39 @@ def test_bad_override_is_a_clear_error(tmp_path):
         ["train", "configs/train/smoke.yaml", "--set", "env.no_such=1", "--run-dir", str(tmp_path)],
     )
     assert result.exit_code == 2 and "no setting 'no_such'" in result.output
+
+
+METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]
+TOY = [
+    "env.num_envs=8",
+    "horizon=4",
+    "iterations=1",
+    "policy_hidden=[16]",
+    "critic_hidden=[16]",
+    "disc.hidden=[16]",
+    "disc.minibatch=16",
+    "disc.updates=1",
+    "ppo.minibatch=16",
+    "ppo.epochs=1",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_config_trains_and_serves_with_the_same_code(tmp_path, method):
+    """Each baseline is a config of the one trainer: it trains an iteration at toy size, and
+    its checkpoint loads and runs on an evaluation course."""
+    from racon.eval.courses import speed_steps
+    from racon.eval.run import evaluate
+
+    run = tmp_path / method
+    args = ["train", f"configs/train/{method}.yaml", "--run-dir", str(run)]
+    for item in TOY:
+        args += ["--set", item]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    policy = load_policy(run / "last.safetensors")
+    out = evaluate(policy, speed_steps(2, seconds=2.0), ("locomotion",))
+    assert 0.0 <= out["trate"] <= 1.0 and out["mve_mps"] >= 0.0
+    cfg = load_train_config(f"configs/train/{method}.yaml")
+    assert policy.env_settings["reference_in_control"] == cfg.env.reference_in_control

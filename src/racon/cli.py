@@ -245,34 +245,65 @@ def train(
 @app.command("eval")
 def evaluate_cmd(
     checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],
-    course: Annotated[str, typer.Option(help="goal course")] = "speed_steps",
+    course: Annotated[
+        str, typer.Option(help="goal course: speed_steps or database_switch")
+    ] = "speed_steps",
     episodes: Annotated[int, typer.Option(min=1)] = 50,
     seconds: Annotated[float, typer.Option(min=1.0)] = 20.0,
-    database: Annotated[str, typer.Option(help="database to drive with")] = "locomotion",
+    database: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="database(s) to drive with, in course order "
+            "(default: locomotion; database_switch: locomotion, cartwheel)"
+        ),
+    ] = None,
+    encoder: Annotated[
+        Path | None, typer.Option(help="motion encoder for FID and MModality")
+    ] = None,
     seed: Annotated[int, typer.Option()] = 0,
     out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
 ) -> None:
-    """Run a trained policy on a scripted goal course; prints TRate, Len and MVE as JSON."""
-    from racon.eval.courses import speed_steps
+    """Run a trained policy on a scripted goal course: TRate, Len, MVE, FID and MModality
+    as JSON (FID also per segment of a database-switch course)."""
+    from racon.eval import encoder as motion_encoder
+    from racon.eval.courses import database_switch, speed_steps
     from racon.eval.run import evaluate
     from racon.rl.checkpoint import load_policy
 
-    courses = {"speed_steps": speed_steps}
+    courses = {"speed_steps": speed_steps, "database_switch": database_switch}
     if course not in courses:
         raise _fail(f"unknown course '{course}' (known: {', '.join(courses)})")
+    names = tuple(
+        database or (["locomotion", "cartwheel"] if course == "database_switch" else ["locomotion"])
+    )
+    if course == "database_switch" and len(names) < 2:
+        raise _fail("the database_switch course needs two databases (--database A --database B)")
+    try:
+        for name in names:
+            registry.find(name)
+    except DatabaseError as exc:
+        raise _fail(str(exc)) from exc
+    if encoder is None and motion_encoder.DEFAULT_PATH.is_file():
+        encoder = motion_encoder.DEFAULT_PATH
     try:
         policy = load_policy(checkpoint)
+        if encoder is not None:
+            motion_encoder.load_encoder(encoder)
     except (OSError, ValueError) as exc:
         raise _fail(str(exc)) from exc
     result = evaluate(
-        policy, courses[course](episodes, seconds=seconds, seed=seed), (database,), seed=seed
+        policy,
+        courses[course](episodes, seconds=seconds, seed=seed),
+        names,
+        seed=seed,
+        encoder_path=encoder,
     )
     result.update(
         {
             "checkpoint": str(checkpoint),
             "policy_version": policy.version,
             "course": course,
-            "database": database,
+            "databases": list(names),
             "seed": seed,
         }
     )
@@ -281,6 +312,92 @@ def evaluate_cmd(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text + "\n")
     typer.echo(text)
+
+
+@app.command("encoder")
+def encoder_cmd(
+    out: Annotated[Path, typer.Option(help="where to write the weights")] = Path(
+        "models/motion_encoder/encoder.safetensors"
+    ),
+    database: Annotated[list[str] | None, typer.Option(help="real databases to learn from")] = None,
+    epochs: Annotated[int, typer.Option(min=1)] = 30,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """Train the motion encoder that FID and MModality embed windows with (real data only)."""
+    import torch
+
+    from racon.eval.encoder import save_encoder, train_encoder
+
+    names = database or ["locomotion", "cartwheel", "zombie"]
+    try:
+        dbs = {n: registry.load(n) for n in names}
+    except (OSError, DatabaseError) as exc:
+        raise _fail(str(exc)) from exc
+    torch.set_num_threads(1)  # a small MLP: one thread is as fast and leaves a core free
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
+    ) as bar:
+        task = bar.add_task("training the motion encoder", total=epochs)
+        trained = train_encoder(
+            dbs, epochs=epochs, seed=seed, progress=lambda done, _: bar.update(task, completed=done)
+        )
+    save_encoder(trained, out)
+    typer.echo(json.dumps({"out": str(out), "databases": names, **trained.info}, indent=1))
+
+
+@app.command("report")
+def report_cmd(
+    results: Annotated[Path, typer.Option(help="results folder")] = Path("results"),
+    out: Annotated[Path, typer.Option(help="the page to write")] = Path("docs/results.md"),
+) -> None:
+    """docs/results.md and its plots from the committed result files (racon eval's JSON)."""
+    from racon.eval.report import build
+
+    if not (results / "methods.yaml").is_file():
+        raise _fail(f"no {results / 'methods.yaml'}: nothing to report")
+    try:
+        page = build(results, out, Path.cwd())
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise _fail(f"cannot build the report: {exc}") from exc
+    typer.echo(f"wrote {page}")
+
+
+@app.command("film")
+def film_cmd(
+    checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],
+    database: Annotated[
+        list[str] | None, typer.Option(help="databases in the order the course switches them")
+    ] = None,
+    seconds: Annotated[float, typer.Option(min=3.0)] = 18.0,
+    episodes: Annotated[int, typer.Option(min=1, help="episodes run; the longest is filmed")] = 8,
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Path, typer.Option(help="PNG to write")] = Path("docs/img/film_switch.png"),
+) -> None:
+    """A film strip: the simulated character beside its retrieved reference while the
+    database switches (offscreen MuJoCo rendering; set MUJOCO_GL=egl without a display)."""
+    from racon.eval.courses import database_switch
+    from racon.eval.film import moments, render_strip
+    from racon.eval.run import run_course
+    from racon.rl.checkpoint import load_policy
+
+    names = tuple(database or ["locomotion", "cartwheel", "zombie"])
+    try:
+        for name in names:
+            registry.find(name)
+        policy = load_policy(checkpoint)
+    except (OSError, ValueError, DatabaseError) as exc:
+        raise _fail(str(exc)) from exc
+    course = database_switch(episodes, seconds=seconds, seed=seed, order=tuple(range(len(names))))
+    rec, _ = run_course(policy, course, names, seed)
+    e = int(rec.lengths.argmax())
+    steps = moments(course.database[:, e], rec.alive[:, e])
+    labels = [f"{names[course.database[t, e]]}  {t / 30:.1f} s" for t in steps]
+    try:
+        render_strip(rec.qpos[:, e], rec.ref_qpos[:, e], steps, labels, out)
+    except Exception as exc:  # no OpenGL context: say how to get one
+        raise _fail(f"offscreen rendering failed ({exc}); try MUJOCO_GL=egl") from exc
+    fell = "survived" if rec.fell_at[e] < 0 else f"fell at {rec.fell_at[e] / 30:.1f} s"
+    typer.echo(f"wrote {out} (episode {e}: {fell})")
 
 
 # Sub-command modules register themselves on ``app`` when imported; they import ``app``

@@ -42,6 +42,10 @@ class EnvConfig:
     database_probs: tuple[float, ...] = (0.8, 0.2)
     episode_s: float = 10.0
     action_scale_rad: float = 0.5  # PD targets = reference angles + scale * action
+    # False (the AMP baseline): the controller never sees the reference, and its PD
+    # targets are the upright zero pose + scale * action; the reference still starts
+    # episodes (reference state initialisation).
+    reference_in_control: bool = True
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     retrieval_interval: int = 10  # steps between retrievals of the fixed retriever
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
@@ -49,7 +53,13 @@ class EnvConfig:
     max_ref_height_gap_m: float = 0.5
     max_turn_per_clip_rad: float = 0.8
     ref_scales: dict = field(
-        default_factory=lambda: {"height": 100.0, "rot": 10.0, "avel": 0.1, "loc": 20.0}
+        default_factory=lambda: {
+            "height": 100.0,
+            "rot": 10.0,
+            "avel": 0.1,
+            "loc": 20.0,
+            "pose": 2.0,
+        }
     )
     goals: GoalConfig = field(default_factory=GoalConfig)
     threads: int = 2
@@ -272,21 +282,29 @@ class RaconEnv:
 
     def control_observation(self) -> np.ndarray:
         """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
-        ref_qpos, ref_qvel, ref_body = self.reference_state(1)
+        if self.cfg.reference_in_control:
+            ref_qpos, ref_qvel, ref_body = self.reference_state(1)
+            ref = obs.reference(self.sim.qpos, ref_qpos, ref_qvel, ref_body)
+        else:
+            ref = np.zeros((self.n, obs.REFERENCE_DIM))  # same width, so one network code
         return np.concatenate(
             [
                 self.character_observation(),
                 obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
-                obs.reference(self.sim.qpos, ref_qpos, ref_qvel, ref_body),
+                ref,
             ],
             axis=1,
         ).astype(np.float32)
 
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
-        """Residual PD targets around the reference's next pose, within the joint limits."""
+        """Residual PD targets around the reference's next pose (or the zero pose, without a
+        reference), within the joint limits."""
         lay = layout()
-        ref_angles = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
-        return np.clip(ref_angles + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
+        if self.cfg.reference_in_control:
+            base = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
+        else:
+            base = np.zeros((self.n, len(lay.lower)))
+        return np.clip(base + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim

@@ -2,7 +2,9 @@
 
 The control reward (paper eq. 3) is ``w_g r_g + w_ref r_ref + w_prior r_prior`` with the
 reference reward of eq. 2 built from root height, root tilt (independent of yaw), root
-angular velocity in the root frame and end-effector positions relative to the root. The
+angular velocity in the root frame and end-effector positions relative to the root; a
+fifth term, the joint-angle pose error of DeepMimic and DReCon-style tracking, is measured
+too and weighted only by the tracking baseline's config. The
 retrieval reward (eq. 1) is ``w_g r~_g + w_prior r_prior`` with the goal term measured on
 the retrieved reference instead of the character.
 """
@@ -39,7 +41,7 @@ def reference_terms(
     ref_body_pos: np.ndarray,
     scales: dict[str, float],
 ) -> dict[str, np.ndarray]:
-    """The four terms of eq. 2 as exp(-scale * squared error)."""
+    """The four terms of eq. 2, and the pose term, as exp(-scale * squared error)."""
     height = (qpos[:, 2] - ref_qpos[:, 2]) ** 2
     tilt = np.sum(
         (local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1
@@ -49,11 +51,13 @@ def reference_terms(
     ours = in_heading_frame(qpos[:, 3:ROOT_QPOS], body_pos[:, ee] - qpos[:, None, :3])
     theirs = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_body_pos[:, ee] - ref_qpos[:, None, :3])
     loc = np.sum((ours - theirs) ** 2, axis=(1, 2))
+    pose = np.sum((qpos[:, ROOT_QPOS:] - ref_qpos[:, ROOT_QPOS:]) ** 2, axis=1)
     return {
         "ref_height": np.exp(-scales["height"] * height),
         "ref_rot": np.exp(-scales["rot"] * tilt),
         "ref_avel": np.exp(-scales["avel"] * avel),
         "ref_loc": np.exp(-scales["loc"] * loc),
+        "ref_pose": np.exp(-scales["pose"] * pose),
     }
 
 

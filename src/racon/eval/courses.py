@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,3 +41,33 @@ def speed_steps(
             speed[t : t + hold, e] = s
             t += hold
     return Course("speed_steps", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
+
+
+def database_switch(
+    episodes: int,
+    seconds: float = 20.0,
+    fps: float = 30.0,
+    seed: int = 0,
+    order: tuple[int, ...] = (0, 1, 0),
+    speed_mps: float = 1.0,
+) -> Course:
+    """The paper's Fig. 1 / Fig. 5 experiment: straight ahead at one speed while the
+    database changes, in equal segments of ``order`` (indexes into the evaluated databases:
+    (0, 1, 0) is locomotion, then cartwheel, then locomotion again)."""
+    rng = np.random.default_rng(seed)
+    steps = round(seconds * fps)
+    direction = np.broadcast_to(rng.uniform(-np.pi, np.pi, episodes), (steps, episodes)).copy()
+    speed = np.full((steps, episodes), speed_mps)
+    bounds = np.linspace(0, steps, len(order) + 1).round().astype(int)
+    database = np.zeros((steps, episodes), dtype=np.int64)
+    for d, lo, hi in zip(order, bounds[:-1], bounds[1:], strict=True):
+        database[lo:hi] = d
+    return Course("database_switch", direction, speed, database)
+
+
+def segments(database: np.ndarray) -> list[tuple[int, int, int]]:
+    """(database index, first step, end step) of each run of one database in a course
+    whose switches happen at the same steps in every episode."""
+    column = database[:, 0]
+    cuts = [0, *(np.flatnonzero(np.diff(column)) + 1), len(column)]
+    return [(int(column[lo]), int(lo), int(hi)) for lo, hi in itertools.pairwise(cuts)]

@@ -3,26 +3,52 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
 from racon.database import registry
 from racon.env.goals import GoalConfig
+from racon.env.observations import discriminator_state, local_up
 from racon.env.racon_env import EnvConfig, RaconEnv
-from racon.eval import metrics
-from racon.eval.courses import Course
+from racon.eval import encoder as motion_encoder
+from racon.eval import metrics, motion_stats
+from racon.eval.courses import Course, segments
 from racon.retrieval.retriever import LocalRetriever
 from racon.rl.checkpoint import Policy
+from racon.sim.humanoid import ROOT_QPOS
+
+CURVE_STEP = 3  # the speed error after a step is reported every 0.1 s
+GENERATED_STRIDE = 5  # frames between the starts of generated windows
+REAL_STRIDE = 5
+MMODALITY_PAIRS = 100
 
 
-def evaluate(policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0) -> dict:
+@dataclasses.dataclass
+class Recording:
+    """What one course run leaves behind, per step and episode."""
+
+    commanded: np.ndarray  # (T, E, 2) m/s
+    actual: np.ndarray  # (T, E, 2)
+    reference: np.ndarray  # (T, E, 2) the retrieved reference's velocity
+    states: np.ndarray  # (T, E, 53) discriminator states
+    tilt_deg: np.ndarray  # (T, E) angle of the pelvis from upright
+    qpos: np.ndarray  # (T, E, 35) the simulated character, for film strips
+    ref_qpos: np.ndarray  # (T, E, 35) the retrieved reference it follows
+    alive: np.ndarray  # (T, E) the episode had not ended before this step
+    fell_at: np.ndarray  # (E,) step of the fall, -1 if none
+    lengths: np.ndarray  # (E,) steps survived
+
+
+def run_course(policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0):
     """One episode per course column, all in parallel; the first episode of each slot counts."""
     steps, episodes = course.speed.shape
     env_cfg = dataclasses.replace(
         EnvConfig(**policy.env_settings),
         num_envs=episodes,
         databases=databases,
-        database_probs=(1.0,) * len(databases),
+        # Every episode starts on the course's first database.
+        database_probs=tuple(float(i == course.database[0, 0]) for i in range(len(databases))),
         episode_s=steps / 30.0 + 1.0,
         goals=GoalConfig(),
     )
@@ -31,40 +57,194 @@ def evaluate(policy: Policy, course: Course, databases: tuple[str, ...], seed: i
     for name, db in dbs.items():
         retriever.register(name, db)
     env = RaconEnv(env_cfg, dbs, retriever, seed=seed)
+    rec = Recording(
+        commanded=np.zeros((steps, episodes, 2)),
+        actual=np.zeros((steps, episodes, 2)),
+        reference=np.zeros((steps, episodes, 2)),
+        states=np.zeros((steps, episodes, 53), dtype=np.float32),
+        tilt_deg=np.zeros((steps, episodes)),
+        qpos=np.zeros((steps, episodes, 35), dtype=np.float32),
+        ref_qpos=np.zeros((steps, episodes, 35), dtype=np.float32),
+        alive=np.zeros((steps, episodes), dtype=bool),
+        fell_at=np.full(episodes, -1),
+        lengths=np.full(episodes, steps),
+    )
     alive = np.ones(episodes, dtype=bool)
-    lengths = np.full(episodes, steps)
-    fell = np.zeros(episodes, dtype=bool)
-    commanded = np.zeros((steps, episodes, 2))
-    actual = np.zeros((steps, episodes, 2))
-    reference = np.zeros((steps, episodes, 2))
-    alive_t = np.zeros((steps, episodes), dtype=bool)
     idx = np.arange(episodes)
     for t in range(steps):
         env.db_index[:] = course.database[t]
         env.goals.set(idx, course.direction[t], course.speed[t])
-
-        commanded[t] = env.goals.velocity
-        actual[t] = env.sim.qvel[:, :2]
-        alive_t[t] = alive
+        sim = env.sim
+        rec.commanded[t] = env.goals.velocity
+        rec.actual[t] = sim.qvel[:, :2]
+        rec.states[t] = discriminator_state(sim.qpos, sim.qvel, sim.body_pos)
+        up = local_up(sim.qpos[:, 3:ROOT_QPOS])
+        rec.tilt_deg[t] = np.degrees(np.arccos(np.clip(up[:, 2], -1.0, 1.0)))
+        rec.qpos[t] = sim.qpos
+        rec.alive[t] = alive
         env.retrieve(*policy.retrieval_actions(env.retrieval_observation()))
         action = policy.control_actions(env.control_observation())
-        _, ref_qvel, _ = env.reference_state(1)
-        reference[t] = ref_qvel[:, :2]
+        ref_qpos, ref_qvel, _ = env.reference_state(1)
+        rec.reference[t] = ref_qvel[:, :2]
+        rec.ref_qpos[t] = ref_qpos
         res = env.step(action)
         ended = alive & res.done
-        fell[ended & res.fell] = True
-        lengths[ended] = t + 1
+        rec.fell_at[ended & res.fell] = t
+        rec.lengths[ended] = t + 1
         alive &= ~res.done
     env.close()
-    return {
-        "episodes": episodes,
+    return rec, dbs
+
+
+def _steady(course: Course, where: np.ndarray) -> np.ndarray:
+    """(M,) windows whose speed and database were held from 1 s before their start to
+    their end: the character had time to settle on one control signal."""
+    lead = motion_stats.WINDOW_FRAMES
+    keep = np.zeros(len(where), dtype=bool)
+    for k, (e, t) in enumerate(where):
+        lo, hi = t - lead, t + motion_stats.WINDOW_FRAMES
+        if lo < 0:
+            continue
+        keep[k] = (
+            np.all(course.speed[lo:hi, e] == course.speed[t, e])
+            and np.all(course.database[lo:hi, e] == course.database[t, e])
+            and np.all(course.direction[lo:hi, e] == course.direction[t, e])
+        )
+    return keep
+
+
+def _embedders(encoder_path: Path | None):
+    """Named window embeddings: the plain kinematic summary, and the trained encoder if one
+    is given and loads."""
+    out = {"kinematic": motion_stats.kinematic_features}
+    if encoder_path is not None:
+        trained = motion_encoder.load_encoder(encoder_path)
+        out["encoder"] = lambda w: motion_encoder.embed(trained.encoder, w)
+    return out
+
+
+def _halves_fid(db, embed) -> float:
+    """FID between the windows of a database's even and odd motions."""
+    states = motion_encoder.database_states(db)
+    halves = [
+        embed(
+            motion_stats.motion_windows(
+                states, db.motion_start[parity::2], db.motion_length[parity::2], REAL_STRIDE
+            )
+        )
+        for parity in (0, 1)
+    ]
+    return motion_stats.frechet_distance(*halves)
+
+
+def distribution_metrics(
+    rec: Recording,
+    course: Course,
+    dbs: dict,
+    encoder_path: Path | None,
+    seed: int = 0,
+) -> dict:
+    """FID per course segment against every evaluated database, MModality of the steady
+    windows next to the real data's, in each embedding."""
+    names = list(dbs)
+    rng = np.random.default_rng(seed)
+    gen, where = motion_stats.windows(rec.states, rec.alive, GENERATED_STRIDE)
+    real = {n: motion_encoder.real_windows(db, REAL_STRIDE) for n, db in dbs.items()}
+    out: dict = {"segments": []}
+    embedders = _embedders(encoder_path)
+    gen_emb = {k: f(gen) for k, f in embedders.items()}
+    real_emb = {k: {n: f(w) for n, w in real.items()} for k, f in embedders.items()}
+    for d, lo, hi in segments(course.database):
+        start = where[:, 1] if len(where) else np.zeros(0, dtype=np.int64)
+        inside = (start >= lo) & (start + motion_stats.WINDOW_FRAMES <= hi)
+        seg = {
+            "database": names[d],
+            "start_s": lo / 30.0,
+            "end_s": hi / 30.0,
+            "windows": int(inside.sum()),
+            "fid": {
+                k: {
+                    n: motion_stats.frechet_distance(gen_emb[k][inside], r)
+                    for n, r in reals.items()
+                }
+                for k, reals in real_emb.items()
+            },
+        }
+        out["segments"].append(seg)
+    steady = _steady(course, where) if len(where) else np.zeros(0, dtype=bool)
+    e, t = where[steady, 0], where[steady, 1]
+    groups = course.database[t, e] * 1000 + motion_stats.speed_groups(course.speed[t, e])
+    # The floor a perfect method would reach: real against real, motions split in two.
+    out["real_fid_halves"] = {
+        k: {n: _halves_fid(db, f) for n, db in dbs.items()} for k, f in embedders.items()
+    }
+    out["multimodality"] = {}
+    for k in embedders:
+        generated = motion_stats.multimodality(gen_emb[k][steady], groups, MMODALITY_PAIRS, rng)
+        per_db = {}
+        for n, w in real.items():
+            speed = np.linalg.norm(w[:, :, 4:6].mean(axis=1), axis=1)
+            per_db[n] = motion_stats.multimodality(
+                real_emb[k][n], motion_stats.speed_groups(speed), MMODALITY_PAIRS, rng
+            )
+        out["multimodality"][k] = {"generated": generated, "real": per_db}
+    return out
+
+
+def evaluate(
+    policy: Policy,
+    course: Course,
+    databases: tuple[str, ...],
+    seed: int = 0,
+    encoder_path: Path | None = None,
+) -> dict:
+    rec, dbs = run_course(policy, course, databases, seed)
+    steps = course.speed.shape[0]
+    fell = rec.fell_at >= 0
+    result = {
+        "episodes": course.speed.shape[1],
         "seconds": steps / 30.0,
         "trate": metrics.termination_rate(fell),
-        "len": metrics.mean_length(lengths, steps),
-        "mve_mps": metrics.velocity_error(commanded, actual, alive_t),
-        "mve_reference_mps": metrics.velocity_error(commanded, reference, alive_t),
+        "len": metrics.mean_length(rec.lengths, steps),
+        "mve_mps": metrics.velocity_error(rec.commanded, rec.actual, rec.alive),
+        "mve_reference_mps": metrics.velocity_error(rec.commanded, rec.reference, rec.alive),
+        "speed_error_after_step_dt_s": CURVE_STEP / 30.0,
         "speed_error_after_step_mps": [
             None if np.isnan(x) else round(float(x), 3)
-            for x in metrics.error_after_steps(course.speed, actual, alive_t, 30.0)[::15]
+            for x in metrics.error_after_steps(course.speed, rec.actual, rec.alive, 30.0)[
+                ::CURVE_STEP
+            ]
         ],
     }
+    dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
+    for seg, (_, lo, hi) in zip(dist["segments"], segments(course.database), strict=True):
+        at_start = rec.alive[lo]
+        falls = fell & (rec.fell_at >= lo) & (rec.fell_at < hi)
+        # Each episode alive at the segment's start: its largest tilt while still alive.
+        tilt = np.where(rec.alive[lo:hi], rec.tilt_deg[lo:hi], -np.inf)
+        peak = tilt.max(axis=0)[at_start]
+        seg.update(
+            {
+                "alive_at_start": int(at_start.sum()),
+                "falls": int(falls.sum()),
+                "trate": float(falls.sum() / max(at_start.sum(), 1)),
+                "tilt_max_deg_median": float(np.median(peak)) if peak.size else None,
+            }
+        )
+    result["segments"] = dist["segments"]
+    result["multimodality"] = dist["multimodality"]
+    result["real_fid_halves"] = dist["real_fid_halves"]
+    result["encoder"] = str(encoder_path) if encoder_path is not None else None
+    return without_nan(result)
+
+
+def without_nan(value):
+    """JSON has no NaN: a figure that could not be measured (no windows, no survivors)
+    becomes null."""
+    if isinstance(value, dict):
+        return {k: without_nan(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [without_nan(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value

@@ -32,6 +32,7 @@ from racon.sim.humanoid import layout
 # brings the values it was trained with.
 ENV_FIELDS = (
     "action_scale_rad",
+    "reference_in_control",
     "learnable_retriever",
     "retrieval_interval",
     "max_weight_log",

@@ -46,6 +46,13 @@ class RewardConfig:
     )
     prior_alpha: float = 0.5
 
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.ref_terms) - set(REF_TERMS))
+        if unknown:
+            raise ValueError(f"unknown reference terms {unknown} (known: {', '.join(REF_TERMS)})")
+        # A term a config leaves out is measured and logged but not rewarded.
+        self.ref_terms = {k: float(self.ref_terms.get(k, 0.0)) for k in REF_TERMS}
+
 
 @dataclass
 class DiscConfig:

@@ -1,0 +1,16 @@
+# Ablation (paper Table 2, "w/o learnable retriever"): the shipped RACon config with the
+# hand-set feature weights of the motion-matching baseline, a retrieval every 10 steps.
+name: fixed_retriever
+env:
+  num_envs: 256
+  databases: [locomotion, cartwheel]
+  database_probs: [0.8, 0.2]
+  learnable_retriever: false
+  goals:
+    fresh_start_prob: 0.3
+horizon: 32
+iterations: 5000
+max_wall_s: 7080
+gamma: 0.97
+policy_hidden: [512, 256]
+critic_hidden: [512, 256]

@@ -1,0 +1,28 @@
+# The methods of docs/results.md: each is a config of the one trainer (racon train CONFIG).
+# role: method (Table 1), ablation (Table 2), baseline (Table 1).
+methods:
+  - name: racon
+    label: RACon (ours)
+    role: method
+    config: configs/train/racon.yaml
+    checkpoint: models/racon/last.safetensors
+  - name: fixed_retriever
+    label: RACon w/o learnable retriever
+    role: ablation
+    config: configs/train/fixed_retriever.yaml
+    checkpoint: models/fixed_retriever/last.safetensors
+  - name: plain_disc
+    label: RACon w/o RA discriminator
+    role: ablation
+    config: configs/train/plain_disc.yaml
+    checkpoint: models/plain_disc/last.safetensors
+  - name: drecon
+    label: DReCon-style
+    role: baseline
+    config: configs/train/drecon.yaml
+    checkpoint: models/drecon/last.safetensors
+  - name: amp
+    label: AMP
+    role: baseline
+    config: configs/train/amp.yaml
+    checkpoint: models/amp/last.safetensors

@@ -1,0 +1,325 @@
+"""``racon report``: docs/results.md and its plots, from committed result files only.
+
+Layout of the results folder (``results/``):
+
+    methods.yaml                      the methods: name, label, role, config, checkpoint
+    eval/<method>/speed_steps.json    ``racon eval`` on the speed-steps course (Table 1, 2, Fig. 6)
+    eval/<method>/database_switch.json  locomotion -> cartwheel -> locomotion (Fig. 1)
+    eval/<method>/plugin_zombie.json  locomotion -> zombie, a database never trained on (Fig. 5)
+
+Training curves come from the ``metrics.csv`` beside each method's checkpoint. A method
+without a result file is listed as not measured: the report never fills a gap.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+COURSES = ("speed_steps", "database_switch", "plugin_zombie")
+ROLES = ("method", "ablation", "baseline")
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    label: str
+    role: str
+    config: str
+    checkpoint: str
+    note: str = ""
+
+
+def load_methods(results: Path) -> list[Method]:
+    data = yaml.safe_load((results / "methods.yaml").read_text()) or {}
+    methods = [Method(**m) for m in data.get("methods", [])]
+    for m in methods:
+        if m.role not in ROLES:
+            raise ValueError(f"method {m.name}: role must be one of {', '.join(ROLES)}")
+    return methods
+
+
+def load_results(results: Path, methods: list[Method]) -> dict[str, dict[str, dict]]:
+    """{method: {course: result}} for the files that exist."""
+    out: dict[str, dict[str, dict]] = {}
+    for m in methods:
+        for course in COURSES:
+            path = results / "eval" / m.name / f"{course}.json"
+            if path.is_file():
+                out.setdefault(m.name, {})[course] = json.loads(path.read_text())
+    return out
+
+
+def load_curve(checkpoint: str, root: Path) -> list[dict[str, float]] | None:
+    path = (root / checkpoint).parent / "metrics.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        return [
+            {k: float(v) for k, v in row.items() if v not in ("", "nan", None)}
+            for row in csv.DictReader(f)
+        ]
+
+
+# --- formatting (pure) -------------------------------------------------------------------
+
+
+def fmt(value, digits: int = 2, percent: bool = False) -> str:
+    if value is None:
+        return "–"
+    return f"{100 * value:.0f} %" if percent else f"{value:.{digits}f}"
+
+
+def _fid(result: dict, embedding: str) -> float | None:
+    db = result["databases"][0]
+    return result["segments"][0]["fid"][embedding][db]
+
+
+def _mmod(result: dict, embedding: str) -> float | None:
+    return result["multimodality"][embedding]["generated"]
+
+
+def table1(methods: list[Method], results: dict) -> list[str]:
+    rows = [
+        "| Method | MVE (m/s) ↓ | TRate ↓ | Len ↑ | FID ↓ | FID, kinematic ↓ | MModality → real |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    real = next((r["speed_steps"] for r in results.values() if "speed_steps" in r), None)
+    if real is not None:
+        db = real["databases"][0]
+        rows.append(
+            f"| Real motion ({db}) | – | – | – | {fmt(real['real_fid_halves']['encoder'][db])}"
+            f" | {fmt(real['real_fid_halves']['kinematic'][db])}"
+            f" | {fmt(real['multimodality']['encoder']['real'][db])} |"
+        )
+    for m in methods:
+        r = results.get(m.name, {}).get("speed_steps")
+        if m.role == "ablation":
+            continue
+        if r is None:
+            rows.append(f"| {m.label} | not measured | | | | | |")
+            continue
+        rows.append(
+            f"| {m.label} | {fmt(r['mve_mps'])} | {fmt(r['trate'], percent=True)}"
+            f" | {fmt(r['len'], percent=True)} | {fmt(_fid(r, 'encoder'))}"
+            f" | {fmt(_fid(r, 'kinematic'))} | {fmt(_mmod(r, 'encoder'))} |"
+        )
+    return rows
+
+
+def table2(methods: list[Method], results: dict) -> list[str]:
+    rows = [
+        "| Method | MVE (m/s) ↓ | MVE of s_retr (m/s) ↓ | TRate ↓ | Len ↑ | FID ↓ |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for m in methods:
+        if m.role == "baseline":
+            continue
+        r = results.get(m.name, {}).get("speed_steps")
+        if r is None:
+            rows.append(f"| {m.label} | not measured | | | | |")
+            continue
+        rows.append(
+            f"| {m.label} | {fmt(r['mve_mps'])} | {fmt(r['mve_reference_mps'])}"
+            f" | {fmt(r['trate'], percent=True)} | {fmt(r['len'], percent=True)}"
+            f" | {fmt(_fid(r, 'encoder'))} |"
+        )
+    return rows
+
+
+def segment_table(result: dict) -> list[str]:
+    names = result["databases"]
+    head = " | ".join(f"FID vs {n}" for n in names)
+    rows = [
+        f"| Segment | Alive at start | Falls in segment | Median peak tilt | {head} |",
+        "| --- | --- | --- | --- | " + " | ".join("---" for _ in names) + " |",
+    ]
+    for s in result["segments"]:
+        fids = " | ".join(fmt(s["fid"]["encoder"][n], 1) for n in names)
+        rows.append(
+            f"| {s['database']} {s['start_s']:.0f}–{s['end_s']:.0f} s | {s['alive_at_start']}"
+            f" | {s['falls']} | {fmt(s['tilt_max_deg_median'], 0)}° | {fids} |"
+        )
+    return rows
+
+
+def eval_command(m: Method, course: str) -> str:
+    extra = {
+        "speed_steps": "",
+        "database_switch": " --course database_switch",
+        "plugin_zombie": " --course database_switch --database locomotion --database zombie",
+    }[course]
+    return f"racon eval {m.checkpoint}{extra} --out results/eval/{m.name}/{course}.json"
+
+
+# --- plots -------------------------------------------------------------------------------
+
+
+def plot_speed_response(methods: list[Method], results: dict, out: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    drawn = False
+    for m in methods:
+        r = results.get(m.name, {}).get("speed_steps")
+        if r is None:
+            continue
+        curve = r["speed_error_after_step_mps"]
+        dt = r["speed_error_after_step_dt_s"]
+        xs = [i * dt for i, v in enumerate(curve) if v is not None]
+        ax.plot(xs, [v for v in curve if v is not None], label=m.label)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    ax.set_xlabel("time since the commanded speed changed (s)")
+    ax.set_ylabel("speed error (m/s)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_training_curves(curves: dict[str, tuple[str, list[dict]]], out: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not curves:
+        return False
+    keys = [
+        ("episode/length_s", "episode length (s)"),
+        ("reward/goal", "goal reward"),
+        ("disc_accuracy", "discriminator accuracy"),
+    ]
+    fig, axes = plt.subplots(1, len(keys), figsize=(14, 4))
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        for label, rows in curves.values():
+            pts = [(r["samples"] / 1e6, r[key]) for r in rows if key in r]
+            if pts:
+                # A moving mean over 20 iterations: single iterations are noisy.
+                xs = [p[0] for p in pts]
+                ys = [p[1] for p in pts]
+                smooth = [
+                    sum(ys[max(0, i - 19) : i + 1]) / len(ys[max(0, i - 19) : i + 1])
+                    for i in range(len(ys))
+                ]
+                ax.plot(xs, smooth, label=label)
+        ax.set_title(title)
+        ax.set_xlabel("samples (millions)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return True
+
+
+# --- the document ------------------------------------------------------------------------
+
+
+def build(results_dir: Path, out: Path, root: Path) -> Path:
+    methods = load_methods(results_dir)
+    results = load_results(results_dir, methods)
+    img = out.parent / "img"
+    lines = [
+        "# Results",
+        "",
+        "Generated by `racon report` from the files in `results/` (do not edit by hand).",
+        "The paper's numbers come from Isaac Gym on a GPU with billions of samples; ours",
+        "from 2 CPU cores, so compare the methods with each other, not with the paper.",
+        "",
+        "## Methods",
+        "",
+        "| Method | Role | Config | Checkpoint | Trained |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for m in methods:
+        curve = load_curve(m.checkpoint, root)
+        trained = "not trained yet"
+        if curve:
+            last = curve[-1]
+            trained = f"{last['samples'] / 1e6:.1f} M samples, {last['wall_s'] / 3600:.2f} h"
+        lines.append(f"| {m.label} | {m.role} | `{m.config}` | `{m.checkpoint}` | {trained} |")
+        if m.note:
+            lines.append(f"| | | {m.note} | | |")
+    lines += [
+        "",
+        "## Table 1 analogue: methods on the speed-steps course",
+        "",
+        "50 episodes of 20 s on `locomotion`; speed steps between 0.5 and 3.5 m/s and turns",
+        "of up to ±90° every 4–7 s (the paper's Fig. 6 course, `racon.eval.courses`). FID",
+        "compares 1 s windows with the database's real windows, in the project's motion",
+        "encoder (`models/motion_encoder/`) and in a plain kinematic summary; MModality is",
+        "the mean distance between windows made under the same commanded speed (closer to",
+        "the real data's value is better).",
+        "",
+        *table1(methods, results),
+        "",
+        "## Table 2 analogue: ablations",
+        "",
+        *table2(methods, results),
+        "",
+    ]
+    if plot_speed_response(methods, results, img / "results_speed_response.png"):
+        lines += [
+            "## Fig. 6 analogue: response to speed steps",
+            "",
+            "![speed error after a step](img/results_speed_response.png)",
+            "",
+        ]
+    curves = {}
+    for m in methods:
+        if m.name in ("racon", "plain_disc"):
+            rows = load_curve(m.checkpoint, root)
+            if rows:
+                curves[m.name] = (m.label, rows)
+    if plot_training_curves(curves, img / "results_training_curves.png"):
+        lines += [
+            "## Fig. 7 analogue: training with and without the retrieval-augmented discriminator",
+            "",
+            "![training curves](img/results_training_curves.png)",
+            "",
+        ]
+        if "plain_disc" not in curves:
+            lines += [
+                "The plain-discriminator ablation has not been trained yet: one curve only.",
+                "",
+            ]
+    for course, title in (
+        ("database_switch", "Switching databases: locomotion → cartwheel → locomotion"),
+        ("plugin_zombie", "Plug-in: the zombie database, never seen in training"),
+    ):
+        measured = [
+            (m, results[m.name][course]) for m in methods if course in results.get(m.name, {})
+        ]
+        if not measured:
+            continue
+        lines += [f"## {title}", ""]
+        for m, r in measured:
+            lines += [f"**{m.label}** (`{eval_command(m, course)}`)", "", *segment_table(r), ""]
+    strips = sorted(img.glob("film_*.png"))
+    if strips:
+        lines += ["## Film strips", ""]
+        lines += [f"![{p.stem}](img/{p.name})" for p in strips]
+        lines += [""]
+    lines += ["## Commands", "", "Every result file above was written by:", ""]
+    for m in methods:
+        for course in COURSES:
+            if course in results.get(m.name, {}):
+                lines.append(f"- `{eval_command(m, course)}`")
+    lines += ["", "and this page by `racon report`.", ""]
+    out.write_text("\n".join(lines))
+    return out
