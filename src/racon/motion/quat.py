@@ -38,18 +38,27 @@ def conjugate(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross spends most of its time re-arranging axes on the small batches of the
+    # environment's hot loop; the written-out product is several times faster.
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
     """Heading angle about +Z of the body's +X axis, for wxyz quaternions (...,4)."""
-    fwd = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), (*q.shape[:-1], 3)))
-    return np.arctan2(fwd[..., 1], fwd[..., 0])
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # The rotated +X axis is (1 - 2(y² + z²), 2(xy + wz), 2(xz - wy)).
+    return np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
 
 
 def from_yaw(angle: np.ndarray) -> np.ndarray:
