@@ -129,8 +129,12 @@ def controller_serve(
 @app.command("up")
 def up(
     checkpoint: Annotated[
-        Path | None, typer.Option(help="policy checkpoint; none: kinematic")
+        Path | None,
+        typer.Option(help="policy checkpoint (default: the shipped model, models/racon/)"),
     ] = None,
+    kinematic: Annotated[
+        bool, typer.Option(help="serve no policy: play the retrieved references kinematically")
+    ] = False,
     controller_port: Annotated[int, typer.Option(help="controller gRPC port")] = 50052,
     retriever_port: Annotated[int, typer.Option(help="retriever gRPC port")] = 50051,
     retriever_http_port: Annotated[int, typer.Option(help="retriever REST port")] = 8080,
@@ -168,7 +172,12 @@ def up(
     every retriever. Replicas that die are reported, not restarted.
     """
     from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet
+    from racon.rl.checkpoint import shipped_checkpoint
 
+    if kinematic and checkpoint is not None:
+        raise _fail("--kinematic and --checkpoint exclude each other")
+    if checkpoint is None and not kinematic:
+        checkpoint = shipped_checkpoint()
     redis = redis or os.environ.get("RACON_REDIS_URL") or None
     try:
         plan = ReplicaPlan(

@@ -42,6 +42,17 @@ ENV_FIELDS = (
 )
 
 
+SHIPPED = Path("models/racon/last.safetensors")  # the trained model, in the checkout
+
+
+def shipped_checkpoint() -> Path | None:
+    """The committed trained model, when running from a checkout that has it."""
+    from racon.database.registry import repo_root
+
+    root = repo_root()
+    return root / SHIPPED if root is not None and (root / SHIPPED).is_file() else None
+
+
 class PolicyLoadError(ValueError):
     """A checkpoint that cannot serve; the message names the file and the reason."""
 
