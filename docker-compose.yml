@@ -1,6 +1,7 @@
 # The RACon motion service in containers (docs/deploy.md):
 #
-#   docker compose up -d                          # redis, retriever, controller
+#   docker compose up -d                          # redis, retriever, controller, viewer
+#                                                 # (the viewer: http://127.0.0.1:8090/)
 #   docker compose up -d --scale controller=3     # more controllers (host ports 50052-50061)
 #   docker compose --profile train up -d --scale worker=4   # + trainer and rollout workers
 #
@@ -8,8 +9,9 @@
 # tests/test_deploy.py checks every name, port and command here against that code.
 # Variables read from the shell or an .env file: RACON_CHECKPOINTS (what is mounted at
 # /var/lib/racon/runs: the named volume `checkpoints`, or a folder such as ./runs),
-# RACON_RUN (the run folder the controller serves), RACON_RETRIEVER_ADMIN_TOKEN,
-# RACON_PRELOAD (databases the retriever stores at start).
+# RACON_CHECKPOINT (the checkpoint the controller serves instead of the shipped model, e.g.
+# /var/lib/racon/runs/racon/last.safetensors, what the trainer writes),
+# RACON_RETRIEVER_ADMIN_TOKEN, RACON_PRELOAD (databases the retriever stores at start).
 name: racon
 
 x-racon: &racon
@@ -86,8 +88,10 @@ services:
       RACON_CONTROLLER_SLOTS: "128"
       RACON_CONTROLLER_THREADS: "2"
       RACON_CONTROLLER_TORCH_THREADS: "1"
-      # The trained policy: watched, loaded when it appears or changes (kinematic until then).
-      RACON_CONTROLLER_CHECKPOINT: /var/lib/racon/runs/${RACON_RUN:-racon}/last.safetensors
+      # The trained policy: by default the shipped model, copied into the image from
+      # models/racon/ (kinematic, and every frame says so, while that file is absent).
+      # Watched: loaded when it appears or changes, as the trainer's file does.
+      RACON_CONTROLLER_CHECKPOINT: ${RACON_CHECKPOINT:-/opt/racon-models/racon/last.safetensors}
       RACON_CONTROLLER_CHECKPOINT_POLL_S: "5"
       RACON_CONTROLLER_LOG_LEVEL: INFO
       RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
@@ -110,6 +114,39 @@ services:
       start_period: 120s
     # SIGTERM: NOT_SERVING at once, streams end with OK, exit in seconds (tested: < 25 s).
     stop_grace_period: 30s
+
+  viewer:
+    # The web viewer and its WebSocket gateway: one Drive stream on the controller per open
+    # page. Open http://127.0.0.1:8090/ on the host.
+    <<: *racon
+    build:
+      context: .
+      dockerfile: services/viewer/Dockerfile
+    image: racon-viewer:0.1.0
+    command: ["racon", "view"]
+    environment:
+      RACON_GATEWAY_HOST: 0.0.0.0
+      RACON_GATEWAY_PORT: "8090"
+      # Compose's DNS gives every controller replica for the name; the gateway's one channel
+      # keeps to the first that answers and moves on when it goes away.
+      RACON_GATEWAY_CONTROLLER_ADDRESS: controller:50052
+      # Any retriever replica: the picker lists databases registered at run time too.
+      RACON_GATEWAY_RETRIEVER_URL: http://retriever:8080
+      RACON_GATEWAY_LOG_LEVEL: INFO
+    ports:
+      - "8090:8090"
+    depends_on:
+      controller:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import urllib.request as r; r.urlopen('http://127.0.0.1:8090/healthz', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 30s
+    # SIGTERM: WebSockets closed (the page reconnects), their streams ended, at most 10 s.
+    stop_grace_period: 15s
 
   trainer:
     <<: *racon

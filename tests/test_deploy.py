@@ -7,15 +7,19 @@
   check and starts after what it needs is healthy;
 - services/*/Dockerfile: multi-stage, base images pinned by tag and digest, a non-root user,
   a health check, the CPU build of torch 2.13.0, ENV/EXPOSE/CMD matching the code, COPY
-  sources present and not excluded by .dockerignore;
+  sources present and not excluded by the build's ignore file (Docker's matching rules);
+  the viewer's bundle built by its node stage is the folder the gateway serves;
+- the shipped model: the controller image holds models/racon/last.safetensors and compose
+  and Kubernetes serve that file by default;
 - deploy/k8s/*.yaml against the Kubernetes JSON schemas (kubernetes-validate, strict: no
   unknown fields), and the same checks against the code as for compose;
+- the viewer's health checks (Dockerfile, compose, Kubernetes) run against a real gateway;
 - the replica plan of `racon up --retrievers N --controllers N` and the health probe.
 """
 
 from __future__ import annotations
 
-import fnmatch
+import json
 import os
 import re
 import shlex
@@ -23,6 +27,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jsonschema
 import pytest
@@ -32,6 +37,7 @@ from pydantic import BaseModel, ValidationError
 from racon.api.v1 import controller_pb2, retriever_pb2, trainer_pb2
 from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet, probe
 from racon.distributed.settings import TrainerSettings, WorkerSettings
+from racon.gateway.settings import GatewaySettings
 from racon.runtime.grpc_options import balanced_target
 from racon.runtime.settings import RetrieverSettings
 from racon.serving.settings import ControllerSettings
@@ -39,43 +45,55 @@ from racon.serving.settings import ControllerSettings
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "docker-compose.yml"
 K8S = REPO / "deploy" / "k8s"
+VIEWER_DOCKERFILE = REPO / "services" / "viewer" / "Dockerfile"
+CONTROLLER_DOCKERFILE = REPO / "services" / "controller" / "Dockerfile"
 DIGEST = re.compile(r"^[\w./-]+:[\w.-]+@sha256:[0-9a-f]{64}$")
 TORCH_CPU = "pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0"
+# The trained model the project ships (committed by whoever trains it), and a work-in-progress
+# run beside it that must stay out of the image.
+SHIPPED_MODEL = "models/racon/last.safetensors"
+UNSHIPPED_MODEL = "models/racon_e2e_v1/last.safetensors"
+GATEWAY_HEALTH = "/healthz"  # GET: 200 once the gateway listens (src/racon/gateway/app.py)
+HTTP_URL = re.compile(r"http://([\w.-]+):(\d+|\$\{\w+\})(/[\w/]*)")
 
 
 def _service(pb, name: str) -> str:
     return pb.DESCRIPTOR.services_by_name[name].full_name
 
 
-# What each racon command is: the settings class it reads, the ports it listens on (by
-# setting name) and the grpc.health.v1 service it reports.
+class Role(NamedTuple):
+    """What a racon command is, as its deployment files must describe it."""
+
+    settings: type[BaseModel]
+    ports: tuple[str, ...]  # the ports it listens on, by setting name
+    grpc_health: str | None  # the grpc.health.v1 service it reports (None: none)
+    http_health: str | None = None  # or the path it answers GET on
+    databases: bool = True  # it reads clip databases (RACON_DB_PATH)
+
+
 ROLES = {
-    ("retriever", "serve"): (
-        RetrieverSettings,
-        ("grpc_port", "http_port"),
-        _service(retriever_pb2, "RetrieverService"),
+    ("retriever", "serve"): Role(
+        RetrieverSettings, ("grpc_port", "http_port"), _service(retriever_pb2, "RetrieverService")
     ),
-    ("controller", "serve"): (
-        ControllerSettings,
-        ("port", "metrics_port"),
-        _service(controller_pb2, "ControllerService"),
+    ("controller", "serve"): Role(
+        ControllerSettings, ("port", "metrics_port"), _service(controller_pb2, "ControllerService")
     ),
-    ("trainer", "serve"): (
-        TrainerSettings,
-        ("port", "metrics_port"),
-        _service(trainer_pb2, "TrainerService"),
+    ("trainer", "serve"): Role(
+        TrainerSettings, ("port", "metrics_port"), _service(trainer_pb2, "TrainerService")
     ),
-    ("trainer", "worker"): (WorkerSettings, (), None),
+    ("trainer", "worker"): Role(WorkerSettings, (), None),
+    ("view",): Role(GatewaySettings, ("port",), None, GATEWAY_HEALTH, databases=False),
 }
-GRPC_PORT_FIELD = {
+HEALTH_PORT_FIELD = {
     RetrieverSettings: "grpc_port",
     ControllerSettings: "port",
     TrainerSettings: "port",
+    GatewaySettings: "port",
 }
 OTHER_ENV = {"RACON_DB_PATH"}  # read by racon.database.registry.search_path
 
 
-def _role(command: list[str]):
+def _role(command: list[str]) -> Role:
     assert command[0] == "racon", command
     key = tuple(command[1:3])
     assert key in ROLES, f"not a racon service command: {command}"
@@ -137,9 +155,10 @@ def _click_command(args: list[str]):
 _VAR = re.compile(r"\$\{(\w+)(?::?-([^}]*))?\}")
 
 
-def _interpolate(value: str) -> str:
-    """Compose's ${VAR:-default}, with the defaults (no variable set)."""
-    return _VAR.sub(lambda m: m.group(2) or "", value)
+def _interpolate(value: str, variables: dict[str, str] | None = None) -> str:
+    """Compose's ${VAR:-default}: the defaults, or the values of ``variables`` where set."""
+    given = variables or {}
+    return _VAR.sub(lambda m: given.get(m.group(1)) or m.group(2) or "", value)
 
 
 def _host_port(address: str) -> tuple[str, int]:
@@ -183,7 +202,7 @@ def test_compose_file_follows_the_compose_specification(compose, compose_schema)
 
 def test_every_compose_service_has_a_health_check_and_waits_for_healthy_dependencies(compose):
     services = compose["services"]
-    assert {"redis", "retriever", "controller", "trainer", "worker"} <= set(services)
+    assert {"redis", "retriever", "controller", "trainer", "worker", "viewer"} <= set(services)
     for name, svc in services.items():
         check = svc.get("healthcheck")
         assert check and check["test"][0] in ("CMD", "CMD-SHELL"), name
@@ -194,9 +213,11 @@ def test_every_compose_service_has_a_health_check_and_waits_for_healthy_dependen
     assert services["retriever"]["depends_on"].keys() == {"redis"}
     assert services["controller"]["depends_on"].keys() == {"retriever"}
     assert services["worker"]["depends_on"].keys() == {"trainer"}
+    assert services["viewer"]["depends_on"].keys() == {"controller"}
     # The trainer and its workers only with `--profile train`; the rest by default.
     assert services["trainer"]["profiles"] == ["train"] == services["worker"]["profiles"]
-    assert all("profiles" not in services[n] for n in ("redis", "retriever", "controller"))
+    defaults = ("redis", "retriever", "controller", "viewer")
+    assert all("profiles" not in services[n] for n in defaults)
     # Scalable: no fixed container names; the controller publishes a range of host ports.
     assert all("container_name" not in s for s in services.values())
     assert "-" in services["controller"]["ports"][0].split(":")[0]
@@ -216,25 +237,32 @@ def test_compose_environment_ports_and_commands_are_the_ones_the_services_read(
 ):
     services = compose["services"]
     racon = _racon_services(compose)
-    assert set(racon) == {"retriever", "controller", "trainer", "worker"}
+    assert set(racon) == {"retriever", "controller", "trainer", "worker", "viewer"}
     for name, svc in racon.items():
-        cls, port_fields, health_service = _role(svc["command"])
+        role = _role(svc["command"])
         _click_command(svc["command"][1:])  # a real command whose arguments parse
         env = {k: _interpolate(str(v)) for k, v in svc["environment"].items()}
-        s = _check_env(cls, env, monkeypatch, f"compose {name}")
-        listening = {getattr(s, f) for f in port_fields if getattr(s, f) is not None}
+        s = _check_env(role.settings, env, monkeypatch, f"compose {name}")
+        listening = {getattr(s, f) for f in role.ports if getattr(s, f) is not None}
         published = {int(p.split(":")[-1]) for p in svc.get("ports", [])}
         exposed = {int(p) for p in svc.get("expose", [])}
         assert published | exposed == listening, (name, published | exposed, listening)
-        # The health check asks this service's own port for its own gRPC service.
+        # The health check asks this service's own port for its own health.
         test = svc["healthcheck"]["test"][1:]
-        assert test[:4] == ["python", "-m", "racon.cli_deploy", "health"], test
-        if health_service is None:  # a worker: the trainer lists it
+        if role.http_health is not None:  # GET on its health path (run for real below)
+            assert test[:2] == ["python", "-c"], test
+            assert HTTP_URL.search(test[2]).groups() == (
+                "127.0.0.1", str(getattr(s, HEALTH_PORT_FIELD[role.settings])), role.http_health
+            )  # fmt: skip
+        elif role.grpc_health is None:  # a worker: the trainer lists it
+            assert test[:4] == ["python", "-m", "racon.cli_deploy", "health"], test
             assert test[5:] == ["--worker"]
             assert _host_port(test[4]) == _host_port(s.trainer)
         else:
-            assert _host_port(test[4]) == ("127.0.0.1", getattr(s, GRPC_PORT_FIELD[cls]))
-            assert test[test.index("--service") + 1] == health_service
+            assert test[:4] == ["python", "-m", "racon.cli_deploy", "health"], test
+            port = getattr(s, HEALTH_PORT_FIELD[role.settings])
+            assert _host_port(test[4]) == ("127.0.0.1", port)
+            assert test[test.index("--service") + 1] == role.grpc_health
         # Built from the service's Dockerfile, whose CMD is the same command.
         build = svc["build"]
         assert build["context"] == "."
@@ -247,25 +275,34 @@ def test_compose_environment_ports_and_commands_are_the_ones_the_services_read(
                 assert _host_port(url) == ("redis", 6379)
                 assert "--port" not in services["redis"]["command"]
 
-    def settings_of(name):
-        env = {k: _interpolate(str(v)) for k, v in services[name]["environment"].items()}
-        return _parse_settings(_role(services[name]["command"])[0], env, monkeypatch)
+    def settings_of(name, variables=None):
+        env = {k: _interpolate(str(v), variables) for k, v in services[name]["environment"].items()}
+        return _parse_settings(_role(services[name]["command"]).settings, env, monkeypatch)
 
     retriever, controller = settings_of("retriever"), settings_of("controller")
     trainer, worker = settings_of("trainer"), settings_of("worker")
     assert controller.retriever_address == f"dns:///retriever:{retriever.grpc_port}"
     assert balanced_target(controller.retriever_address) == controller.retriever_address
     assert worker.trainer == f"trainer:{trainer.port}"
-    # The controller serves the checkpoint the trainer writes: same volume, same run folder.
+    # By default the controller serves the shipped model, which its image holds.
+    image = _dockerfile(REPO / services["controller"]["build"]["dockerfile"])
+    assert image.context_path(controller.checkpoint) == SHIPPED_MODEL, controller.checkpoint
+    # RACON_CHECKPOINT=... (docs/deploy.md) serves what the trainer writes instead: a file
+    # in the volume the trainer's run folder is in, mounted into the controller too.
+    trained = trainer.run_dir / "last.safetensors"
+    assert f"RACON_CHECKPOINT={trained}" in (REPO / "docs" / "deploy.md").read_text()
+    assert settings_of("controller", {"RACON_CHECKPOINT": str(trained)}).checkpoint == trained
     ctl_mounts = dict(v.rsplit(":", 2)[:2] if v.count(":") > 1 else v.split(":")
                       for v in map(_interpolate, services["controller"]["volumes"]))  # fmt: skip
     trn_mounts = dict(v.split(":")[:2] for v in map(_interpolate, services["trainer"]["volumes"]))
-    assert trainer.run_dir is not None and controller.checkpoint is not None
-    assert controller.checkpoint == trainer.run_dir / "last.safetensors"
     mount = {target: source for source, target in trn_mounts.items()}
     ctl = {target: source for source, target in ctl_mounts.items()}
     runs = str(trainer.run_dir.parent)
     assert mount[runs] == ctl[runs] == "checkpoints" and "checkpoints" in compose["volumes"]
+    # The viewer's gateway reaches the controllers and a retriever's REST API by their names.
+    viewer = settings_of("viewer")
+    assert _host_port(viewer.controller_address) == ("controller", controller.port)
+    assert viewer.retriever_url == f"http://retriever:{retriever.http_port}"
     # The training config the trainer is given exists (copied into the image from configs/).
     from racon.rl.train import load_train_config
 
@@ -274,6 +311,9 @@ def test_compose_environment_ports_and_commands_are_the_ones_the_services_read(
     load_train_config(REPO / "configs" / cfg_path.removeprefix("/opt/racon-data/configs/"))
     # Every search-path folder exists in the image (COPY) or is a mounted volume.
     for name, svc in racon.items():
+        if not _role(svc["command"]).databases:
+            assert "RACON_DB_PATH" not in svc["environment"], name
+            continue
         db_path = _interpolate(svc["environment"]["RACON_DB_PATH"]).split(":")
         targets = {v.split(":")[1] for v in map(_interpolate, svc["volumes"])}
         docker = _dockerfile(REPO / svc["build"]["dockerfile"])
@@ -322,6 +362,10 @@ class Dockerfile:
     def final(self) -> list[tuple[str, str]]:
         return self.stages[-1]["ops"]
 
+    def stage(self, name: str) -> dict:
+        (found,) = [s for s in self.stages if s["from"].split()[-1] == name]
+        return found
+
     def base_images(self) -> list[str]:
         out = []
         for stage in self.stages:
@@ -344,8 +388,6 @@ class Dockerfile:
 
     @property
     def cmd(self) -> list[str]:
-        import json
-
         return json.loads(self.ops("CMD")[-1])
 
     @property
@@ -365,33 +407,88 @@ class Dockerfile:
                 out += [p for p in rest.split() if not p.startswith("--")][:-1]
         return out
 
+    def context_path(self, path) -> str | None:
+        """The build-context path that the runtime stage's COPY puts at ``path``, if any."""
+        path = str(path)
+        for rest in self.ops("COPY"):
+            if "--from=" in rest:
+                continue
+            *sources, target = [p for p in rest.split() if not p.startswith("--")]
+            target = target.rstrip("/")
+            if len(sources) == 1 and (path == target or path.startswith(target + "/")):
+                return sources[0].rstrip("/") + path[len(target) :]
+        return None
+
+    def ignore_rules(self) -> list[tuple[bool, re.Pattern]]:
+        """The build's ignore file: ``<Dockerfile>.dockerignore`` beside it if there is one
+        (BuildKit then skips the root .dockerignore), as (exception, pattern) in order."""
+        own = self.path.with_name(self.path.name + ".dockerignore")
+        lines = (own if own.exists() else REPO / ".dockerignore").read_text().splitlines()
+        rules = []
+        for line in (ln.strip() for ln in lines):
+            if not line or line.startswith("#"):
+                continue
+            exception = line.startswith("!")
+            rules.append((exception, _docker_glob(line.removeprefix("!").strip("/"))))
+        return rules
+
+
+def _docker_glob(pattern: str) -> re.Pattern:
+    """A .dockerignore pattern as Docker matches it: Go's filepath.Match from the context
+    root (``*`` stays inside one path element) and ``**`` for any number of folders."""
+    out, i = "", 0
+    while i < len(pattern):
+        if pattern.startswith("**/", i):
+            out, i = out + "(?:.*/)?", i + 3
+        elif pattern.startswith("**", i):
+            out, i = out + ".*", i + 2
+        else:
+            out += {"*": "[^/]*", "?": "[^/]"}.get(pattern[i], re.escape(pattern[i]))
+            i += 1
+    return re.compile(out + r"\Z")
+
 
 def _dockerfile(path: Path) -> Dockerfile:
     return Dockerfile(path)
 
 
-def _dockerignored(path: str) -> bool:
-    patterns = [
-        ln.strip()
-        for ln in (REPO / ".dockerignore").read_text().splitlines()
-        if ln.strip() and not ln.startswith("#")
-    ]
+def _dockerignored(path: str, dockerfile: Dockerfile) -> bool:
+    """Whether the build context of ``dockerfile`` leaves ``path`` out: the last pattern
+    that matches the path or a folder above it decides (Docker's MatchesOrParentMatches)."""
     parts = Path(path).parts
-    for pattern in patterns:
-        pattern = pattern.removeprefix("**/")
-        for i in range(len(parts)):
-            if fnmatch.fnmatch("/".join(parts[: i + 1]), pattern) or fnmatch.fnmatch(
-                parts[i], pattern
-            ):
-                return True
-    return False
+    candidates = ["/".join(parts[: i + 1]) for i in range(len(parts))]
+    ignored = False
+    for exception, pattern in dockerfile.ignore_rules():
+        if ignored != exception:  # it could not change the verdict so far
+            continue
+        if any(pattern.match(c) for c in candidates):
+            ignored = not exception
+    return ignored
 
 
 DOCKERFILES = sorted((REPO / "services").glob("*/Dockerfile"))
 
 
 def test_there_is_a_dockerfile_per_service():
-    assert [p.parent.name for p in DOCKERFILES] == ["controller", "retriever", "trainer"]
+    assert [p.parent.name for p in DOCKERFILES] == ["controller", "retriever", "trainer", "viewer"]
+
+
+def test_ignore_files_are_read_as_docker_reads_them():
+    # Anchored at the context root, `*` within one path element, `**/` across folders.
+    top = _docker_glob("*.pt")
+    assert top.match("last.pt") and not top.match("runs/last.pt")
+    anywhere = _docker_glob("**/*.pyc")
+    assert anywhere.match("cli.pyc") and anywhere.match("src/racon/cli.pyc")
+    root = Dockerfile(REPO / "services" / "retriever" / "Dockerfile")
+    assert not (root.path.parent / "Dockerfile.dockerignore").exists()  # the root file
+    assert _dockerignored("clients/web/src/main.ts", root)  # `clients` covers what is below
+    assert _dockerignored("src/racon/__pycache__/cli.cpython-311.pyc", root)
+    # The controller's own file: everything out, then exceptions; the last match decides.
+    ctl = Dockerfile(CONTROLLER_DOCKERFILE)
+    assert not _dockerignored(SHIPPED_MODEL, ctl)
+    for gone in (UNSHIPPED_MODEL, "models/racon/last.optim.pt", "docs/deploy.md"):
+        assert _dockerignored(gone, ctl), gone
+    assert not _dockerignored("src/racon/cli.py", ctl)
 
 
 @pytest.mark.parametrize("path", DOCKERFILES, ids=lambda p: p.parent.name)
@@ -412,34 +509,97 @@ def test_dockerfile_is_multi_stage_pinned_non_root_and_health_checked(path, monk
     assert len(checks) == 1 and " CMD " in f" {checks[0]} "
     assert d.ops("STOPSIGNAL") == ["SIGTERM"]
     # ENV, EXPOSE, HEALTHCHECK and CMD agree with the code.
-    cls, port_fields, health_service = _role(d.cmd)
+    role = _role(d.cmd)
     _click_command(d.cmd[1:])
-    s = _check_env(cls, {k: v for k, v in d.env.items() if k.startswith("RACON_")},
+    s = _check_env(role.settings, {k: v for k, v in d.env.items() if k.startswith("RACON_")},
                    monkeypatch, str(path))  # fmt: skip
     exposed = {int(p) for rest in d.ops("EXPOSE") for p in rest.split()}
-    assert exposed == {getattr(s, f) for f in port_fields if getattr(s, f) is not None}
+    assert exposed == {getattr(s, f) for f in role.ports if getattr(s, f) is not None}
+    if "host" in role.settings.model_fields:  # reachable from outside the container
+        assert s.host == "0.0.0.0", s.host
     check = checks[0].split(" CMD ", 1)[1]
-    assert "python -m racon.cli_deploy health" in check
     port_var = re.search(r"127\.0\.0\.1:\$\{(\w+)\}", check).group(1)
-    assert int(d.env[port_var]) == getattr(s, GRPC_PORT_FIELD[cls])
-    assert f"--service {health_service}" in check
+    assert int(d.env[port_var]) == getattr(s, HEALTH_PORT_FIELD[role.settings])
+    if role.http_health is not None:  # GET on its health path (run for real below)
+        assert HTTP_URL.search(check).group(3) == role.http_health
+    else:
+        assert "python -m racon.cli_deploy health" in check
+        assert f"--service {role.grpc_health}" in check
     # The search path is the committed databases (copied in) and a folder for more.
-    db_path = d.env["RACON_DB_PATH"].split(":")
-    assert db_path[0] in d.copy_targets
+    if role.databases:
+        db_path = d.env["RACON_DB_PATH"].split(":")
+        assert db_path[0] in d.copy_targets
+        assert not _dockerignored("data/databases/locomotion/manifest.json", d)
     # What is copied exists and is not excluded from the build context.
     for src in d.copy_sources():
         assert (REPO / src).exists(), src
-        assert not _dockerignored(src), f"{src} is excluded by .dockerignore"
-    for must_stay in ("data/databases/locomotion/manifest.json", "src/racon/cli.py"):
-        assert not _dockerignored(must_stay)
-    for gone in (".venv/bin/python", "runs/x/last.safetensors", ".git/HEAD"):
-        assert _dockerignored(gone)
+        assert not _dockerignored(src, d), f"{src} is left out of the build context"
+    assert not _dockerignored("src/racon/cli.py", d)
+    for gone in (".venv/bin/python", "runs/x/last.safetensors", ".git/HEAD",
+                 "src/racon/__pycache__/cli.cpython-311.pyc"):  # fmt: skip
+        assert _dockerignored(gone, d), gone
+
+
+def test_the_viewer_image_serves_the_bundle_its_node_stage_builds(compose, monkeypatch):
+    d = Dockerfile(VIEWER_DOCKERFILE)
+    web = d.stage("web")
+    assert web["from"].startswith("${NODE_IMAGE}") and DIGEST.match(d.args["NODE_IMAGE"])
+    # As `make web`: the committed lockfile installed exactly, then the build script.
+    assert d.ops("RUN", web) == ["npm ci --no-audit --no-fund", "npm run build"]
+    (workdir,) = d.ops("WORKDIR", web)
+    copied = {}
+    for rest in d.ops("COPY", web):
+        *sources, target = rest.split()
+        for src in sources:
+            copied[src] = str(Path(workdir, target, Path(src).name if target.endswith("/") else ""))
+    # Everything the build reads (package files, build script, tsconfig, sources), in place.
+    web_src = REPO / "clients" / "web"
+    needed = ["package.json", "package-lock.json", "build.mjs", "tsconfig.json", "src"]
+    for name in needed:
+        src = f"clients/web/{name}"
+        assert copied.get(src) == str(Path(workdir, name)), (src, copied)
+    scripts = json.loads((web_src / "package.json").read_text())["scripts"]
+    assert scripts["build"] == "node build.mjs"
+    out = re.search(r'const out = "([\w-]+)";', (web_src / "build.mjs").read_text()).group(1)
+    # The runtime stage copies that output to the folder the gateway serves.
+    (dist,) = [r.split()[1:] for r in d.ops("COPY") if r.startswith("--from=web ")]
+    assert dist[0] == f"{workdir}/{out}"
+    env = {k: v for k, v in d.env.items() if k.startswith("RACON_")}
+    compose_env = compose["services"]["viewer"]["environment"]
+    settings = _check_env(GatewaySettings, {**env, **compose_env}, monkeypatch, "viewer")
+    assert str(settings.web_dir) == dist[1]
+    # Local npm installs and bundles stay out of the build context.
+    for gone in ("clients/web/node_modules/three/package.json", "clients/web/dist/viewer.js"):
+        assert _dockerignored(gone, d), gone
+
+
+def test_the_controller_image_holds_the_shipped_model_and_nothing_else_of_models(monkeypatch):
+    d = Dockerfile(CONTROLLER_DOCKERFILE)
+    s = _check_env(ControllerSettings, {k: v for k, v in d.env.items() if k.startswith("RACON_")},
+                   monkeypatch, "controller image")  # fmt: skip
+    assert d.context_path(s.checkpoint) == SHIPPED_MODEL
+    assert not _dockerignored(SHIPPED_MODEL, d)
+    assert _dockerignored(UNSHIPPED_MODEL, d)
+    # The copied folder is there before the model is (the image then plays kinematically).
+    (models,) = [src for src in d.copy_sources() if SHIPPED_MODEL.startswith(src + "/")]
+    assert (REPO / models).is_dir()
+
+
+def test_the_shipped_model_is_a_checkpoint_the_controller_reads():
+    path = REPO / SHIPPED_MODEL
+    if not path.exists():
+        pytest.skip(f"{SHIPPED_MODEL} is not committed yet: the controller plays kinematically")
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="numpy") as f:
+        meta = f.metadata() or {}
+    assert "config" in meta, "racon.rl.checkpoint reads its training config from the metadata"
 
 
 @pytest.mark.parametrize("path", DOCKERFILES, ids=lambda p: p.parent.name)
 def test_torch_is_the_cpu_build_of_2_13_0(path):
     d = Dockerfile(path)
-    build_runs = d.ops("RUN", d.stages[0])
+    build_runs = d.ops("RUN", d.stage("build"))
     installs = [r for r in build_runs if "pip install" in r]
     if path.parent.name == "retriever":
         assert not any("torch" in r or "train]" in r for r in installs)
@@ -511,13 +671,15 @@ def test_kustomization_lists_every_manifest_and_image():
 def test_kubernetes_workloads_have_probes_resources_and_graceful_termination(monkeypatch):
     services = {d["metadata"]["name"]: d for _, d in _k8s_docs() if d["kind"] == "Service"}
     claims = {d["metadata"]["name"] for _, d in _k8s_docs() if d["kind"] == "PersistentVolumeClaim"}
-    seen = set()
+    seen, built, mounted, gateway_targets = set(), {}, {}, ()
     for fname, _, spec in _workloads():
         assert spec["securityContext"]["runAsNonRoot"] is True, fname
         assert spec["terminationGracePeriodSeconds"] >= 30, fname  # controllers exit < 25 s
         for vol in spec.get("volumes", []):
             if "persistentVolumeClaim" in vol:
                 assert vol["persistentVolumeClaim"]["claimName"] in claims
+        claim_of = {v["name"]: v.get("persistentVolumeClaim", {}).get("claimName")
+                    for v in spec.get("volumes", [])}  # fmt: skip
         for c in spec["containers"]:
             assert c["resources"]["requests"].keys() >= {"cpu", "memory"}, c["name"]
             assert "memory" in c["resources"]["limits"]
@@ -526,25 +688,36 @@ def test_kubernetes_workloads_have_probes_resources_and_graceful_termination(mon
             if c["image"] == "redis" or DIGEST.match(c["image"]):
                 assert c["readinessProbe"]["exec"]["command"] == ["redis-cli", "ping"]
                 continue
-            cls, port_fields, health_service = _role(c["args"])
+            role = _role(c["args"])
+            cls = role.settings
             _click_command(c["args"][1:])
             env = {e["name"]: e["value"] for e in c.get("env", []) if "value" in e}
             refs = [e["name"] for e in c.get("env", []) if "valueFrom" in e]
             s = _check_env(cls, {**env, **dict.fromkeys(refs, "x")}, monkeypatch, c["name"])
             ports = {p["containerPort"]: p["name"] for p in c.get("ports", [])}
-            assert set(ports) == {getattr(s, f) for f in port_fields if getattr(s, f)}
+            assert set(ports) == {getattr(s, f) for f in role.ports if getattr(s, f)}
             seen.add(c["name"])
-            if health_service is None:  # a worker: the trainer lists it
+            built[c["name"]] = s
+            mounted[c["name"]] = {m["mountPath"]: claim_of[m["name"]]
+                                  for m in c.get("volumeMounts", [])}  # fmt: skip
+            if role.http_health is not None:  # GET on its health path (run for real below)
+                port = getattr(s, HEALTH_PORT_FIELD[cls])
+                for kind in ("startupProbe", "readinessProbe", "livenessProbe"):
+                    get = c[kind]["httpGet"]
+                    assert get["path"] == role.http_health, (c["name"], kind)
+                    assert get["port"] in (port, ports[port]), (c["name"], kind)
+            elif role.grpc_health is None:  # a worker: the trainer lists it
                 probe_cmd = c["livenessProbe"]["exec"]["command"]
                 assert probe_cmd[:4] == ["python", "-m", "racon.cli_deploy", "health"]
                 assert probe_cmd[4] == s.trainer and probe_cmd[5:] == ["--worker"]
                 host, port = _host_port(s.trainer)
                 assert port in {p["port"] for p in services[host]["spec"]["ports"]}
                 continue
-            grpc_port = getattr(s, GRPC_PORT_FIELD[cls])
-            for kind in ("readinessProbe", "startupProbe"):
-                assert c[kind]["grpc"] == {"port": grpc_port, "service": health_service}
-            assert c["livenessProbe"]["grpc"]["port"] == grpc_port
+            else:
+                grpc_port = getattr(s, HEALTH_PORT_FIELD[cls])
+                for kind in ("readinessProbe", "startupProbe"):
+                    assert c[kind]["grpc"] == {"port": grpc_port, "service": role.grpc_health}
+                assert c["livenessProbe"]["grpc"]["port"] == grpc_port
             for url in (getattr(s, "redis_url", None),):
                 if url:
                     host, port = _host_port(url)
@@ -554,9 +727,30 @@ def test_kubernetes_workloads_have_probes_resources_and_graceful_termination(mon
                 assert s.retriever_address.startswith("dns:///")
                 assert services[host]["spec"]["clusterIP"] == "None"  # every pod's address
                 assert port in {p["port"] for p in services[host]["spec"]["ports"]}
-                mounts = {m["mountPath"] for m in c["volumeMounts"]}
-                assert any(str(s.checkpoint).startswith(m + "/") for m in mounts)
-    assert seen == {"retriever", "controller", "trainer", "worker"}
+                # By default the shipped model, which the image holds.
+                image = Dockerfile(CONTROLLER_DOCKERFILE)
+                assert image.context_path(s.checkpoint) == SHIPPED_MODEL, s.checkpoint
+            if cls is GatewaySettings:
+                gateway_targets = (s.controller_address, s.retriever_url)
+    assert seen == {"retriever", "controller", "trainer", "worker", "viewer"}
+    # What the trainer writes can be served instead (deploy/k8s/controller.yaml says how):
+    # the controllers mount the trainer's volume where the trainer has it.
+    runs = str(built["trainer"].run_dir.parent)
+    assert mounted["controller"][runs] == mounted["trainer"][runs] == "racon-checkpoints"
+    trained = built["trainer"].run_dir / "last.safetensors"
+    assert str(trained) in (K8S / "controller.yaml").read_text()
+    # The viewer reaches the controllers' gRPC port through their headless Service (every
+    # controller pod) and the retrievers' REST port.
+    controller_address, retriever_url = gateway_targets
+    for target, role, port in (
+        (controller_address, "controller", built["controller"].port),
+        (retriever_url, "retriever", built["retriever"].http_port),
+    ):
+        host, target_port = _host_port(target)
+        svc = services[host]["spec"]
+        assert svc["selector"]["app.kubernetes.io/name"] == f"racon-{role}", target
+        assert target_port == port and port in {p["port"] for p in svc["ports"]}, target
+    assert services[_host_port(controller_address)[0]]["spec"]["clusterIP"] == "None"
 
 
 def test_kubernetes_services_select_pods_and_name_their_ports():
@@ -582,6 +776,68 @@ def test_kubernetes_services_select_pods_and_name_their_ports():
     for _, d in docs:
         if d["kind"] == "PodDisruptionBudget":
             assert d["spec"]["minAvailable"] == 1
+
+
+# --- the viewer's health checks, run -----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def gateway(tmp_path_factory):
+    """A real gateway whose controller is not there (as while the controller starts)."""
+    from racon.gateway.server import ThreadedGateway
+    from racon.serving.bench import free_port
+
+    settings = GatewaySettings(
+        host="127.0.0.1",
+        port=0,
+        controller_address=f"127.0.0.1:{free_port()}",
+        retriever_url=None,
+        web_dir=tmp_path_factory.mktemp("web"),
+    )
+    with ThreadedGateway(settings) as server:
+        yield server
+
+
+def _answers(url: str) -> int:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=5) as reply:
+            return reply.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_the_viewer_health_checks_pass_on_a_gateway_and_fail_without_one(gateway, compose):
+    from racon.serving.bench import free_port
+
+    port, nobody = gateway.port, free_port()
+    assert _answers(f"http://127.0.0.1:{port}{GATEWAY_HEALTH}") == 200
+    assert _answers(f"http://127.0.0.1:{port}/health") == 404  # the path matters
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+
+    def run(argv, **extra) -> int:
+        return subprocess.run(argv, env={**env, **extra}, timeout=60).returncode
+
+    # The image's HEALTHCHECK (a shell command; the port from RACON_GATEWAY_PORT).
+    d = Dockerfile(VIEWER_DOCKERFILE)
+    check = d.ops("HEALTHCHECK")[0].split(" CMD ", 1)[1]
+    assert run(["sh", "-c", check], RACON_GATEWAY_PORT=str(port)) == 0
+    assert run(["sh", "-c", check], RACON_GATEWAY_PORT=str(nobody)) != 0
+    # compose's (exec form, its port written out: pointed here at the test's gateway).
+    test = compose["services"]["viewer"]["healthcheck"]["test"][1:]
+    written = HTTP_URL.search(test[-1]).group(2)
+    for target, ok in ((port, True), (nobody, False)):
+        argv = [*test[:-1], test[-1].replace(f":{written}/", f":{target}/")]
+        assert (run(argv) == 0) is ok, (argv, target)
+    # Kubernetes' httpGet probes ask the same path.
+    for _, _, spec in _workloads():
+        for c in spec["containers"]:
+            if c.get("args") == ["racon", "view"]:
+                for kind in ("startupProbe", "readinessProbe", "livenessProbe"):
+                    path = c[kind]["httpGet"]["path"]
+                    assert _answers(f"http://127.0.0.1:{port}{path}") == 200, kind
 
 
 # --- racon up with replicas, the health probe ----------------------------------------------

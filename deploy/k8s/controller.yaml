@@ -78,8 +78,11 @@ spec:
               value: "2"
             - name: RACON_CONTROLLER_TORCH_THREADS
               value: "1"
+            # The shipped trained policy, copied into the image from models/racon/ (kinematic,
+            # and every frame says so, while that file is absent). To serve what the trainer
+            # writes instead: /var/lib/racon/runs/racon/last.safetensors (the volume below).
             - name: RACON_CONTROLLER_CHECKPOINT
-              value: /var/lib/racon/runs/racon/last.safetensors
+              value: /opt/racon-models/racon/last.safetensors
             - name: RACON_CONTROLLER_CHECKPOINT_POLL_S
               value: "5"
             - name: RACON_CONTROLLER_LOG_LEVEL

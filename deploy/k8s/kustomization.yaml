@@ -13,10 +13,13 @@ resources:
   - retriever.yaml
   - controller.yaml
   - trainer.yaml
+  - viewer.yaml
 images:
   - name: racon-retriever
     newTag: 0.1.0
   - name: racon-controller
     newTag: 0.1.0
   - name: racon-trainer
+    newTag: 0.1.0
+  - name: racon-viewer
     newTag: 0.1.0

@@ -3,6 +3,8 @@
 # Build from the repository root (not built on the project's machines, which have no Docker
 # engine; tests/test_deploy.py checks this file offline):
 #   docker build -f services/controller/Dockerfile -t racon-controller:0.1.0 .
+# BuildKit takes the build context's filter from Dockerfile.dockerignore beside this file
+# instead of the root .dockerignore: it lets the shipped model in and nothing else of models/.
 #
 # Base image: the official python 3.11.11 slim image on Debian bookworm, pinned by tag and by
 # the index digest other public projects pin for that tag (taken from them, not pulled
@@ -34,6 +36,11 @@ RUN groupadd --system --gid 10001 racon \
 COPY --from=build /opt/racon /opt/racon
 # The committed default databases: the controller stitches the clips' frames itself.
 COPY data/databases /opt/racon-data/databases
+# The shipped trained policy (models/racon/last.safetensors), served by default
+# (RACON_CONTROLLER_CHECKPOINT below). Copied last: it changes more often than the rest.
+# Built before that file is committed, the folder is empty and the controller plays the
+# retrieved references kinematically (it logs "kinematic mode"; frames say KINEMATIC).
+COPY models /opt/racon-models
 ENV PATH=/opt/racon/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -42,7 +49,8 @@ ENV PATH=/opt/racon/bin:$PATH \
     RACON_CONTROLLER_HOST=0.0.0.0 \
     RACON_CONTROLLER_PORT=50052 \
     RACON_CONTROLLER_METRICS_PORT=9102 \
-    RACON_CONTROLLER_TORCH_THREADS=1
+    RACON_CONTROLLER_TORCH_THREADS=1 \
+    RACON_CONTROLLER_CHECKPOINT=/opt/racon-models/racon/last.safetensors
 USER 10001:10001
 WORKDIR /var/lib/racon
 EXPOSE 50052 9102
