@@ -117,3 +117,43 @@ def test_goals_start_from_the_reference_unless_a_fresh_start_is_drawn():
     fresh.reset(idx, db, ref)
     changed = np.linalg.norm(fresh.velocity - ref, axis=1) > 1e-9
     assert 60 < changed.sum() < 140  # about half, drawn independently per episode
+
+
+def test_goal_changes_can_switch_the_database_mid_episode():
+    from racon.env.goals import GoalConfig, GoalSampler
+
+    sampler = GoalSampler(
+        GoalConfig(database_switch_prob=1.0, interval_s=(0.1, 0.1)),
+        ["locomotion", "cartwheel"],
+        np.random.default_rng(0),
+        n=4,
+        db_probs=np.array([0.0, 1.0]),  # every redraw lands on cartwheel
+    )
+    sampler.reset(np.arange(4), np.zeros(4, dtype=np.int64), np.ones((4, 2)))
+    assert sampler.advance(0.05).size == 0 and np.all(sampler.db_index == 0)
+    changed = sampler.advance(0.06)
+    np.testing.assert_array_equal(changed, np.arange(4))
+    assert np.all(sampler.db_index == 1)
+    # Goals set from outside (a game client, a course) never change by themselves.
+    sampler.set(np.arange(4), np.zeros(4), np.ones(4))
+    assert sampler.advance(100.0).size == 0 and np.all(sampler.db_index == 1)
+
+
+def test_the_environment_applies_a_switched_database():
+    db = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
+    retriever = LocalRetriever()
+    for name, d in db.items():
+        retriever.register(name, d)
+    cfg = EnvConfig(num_envs=64, databases=("locomotion", "cartwheel"), database_probs=(0.5, 0.5))
+    cfg.goals.database_switch_prob = 1.0
+    cfg.goals.interval_s = (0.05, 0.05)
+    env = RaconEnv(cfg, db, retriever, seed=0)
+    before = env.db_index.copy()
+    for _ in range(2):  # the first goal change falls in the second step
+        env.retrieve(None, None)
+        result = env.step(np.zeros((64, env.sim.nu)))
+    assert not result.done.any()
+    # Each redraw is a fair coin here: some characters switched, and to the goals' choice.
+    np.testing.assert_array_equal(env.db_index, env.goals.db_index)
+    assert 10 < (env.db_index != before).sum() < 54
+    env.close()

@@ -14,6 +14,7 @@ env:
   max_ref_height_gap_m: 100.0
   goals:
     fresh_start_prob: 0.3
+    database_switch_prob: 0.5
 horizon: 32
 iterations: 5000
 max_wall_s: 7080

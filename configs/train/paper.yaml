@@ -10,6 +10,7 @@ env:
   learnable_retriever: true
   goals:
     fresh_start_prob: 0.3
+    database_switch_prob: 0.5
 horizon: 32
 iterations: 5000
 max_wall_s: 7080

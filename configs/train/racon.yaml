@@ -8,6 +8,7 @@ env:
   learnable_retriever: true
   goals:
     fresh_start_prob: 0.3  # as a game spawns: the stick points anywhere
+    database_switch_prob: 0.5  # half the goal changes redraw the database (80:20 mix kept)
 horizon: 32
 iterations: 5000
 max_wall_s: 7080  # the issue's 2 h on 2 cores, less start-up and checkpoint writes

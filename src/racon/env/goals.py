@@ -23,6 +23,9 @@ class GoalConfig:
     turn_rad: float = np.pi  # new directions within ± this of the current one
     standing_prob: float = 0.1  # share of goals that ask to stand still
     fresh_start_prob: float = 0.0  # share of episodes that start with a freshly sampled goal
+    # Share of goal changes that also redraw the database (the game's database button), so
+    # switching mid-episode is trained, not only episodes on each database.
+    database_switch_prob: float = 0.0
 
 
 class GoalSampler:
@@ -32,10 +35,14 @@ class GoalSampler:
         db_names: list[str],
         rng: np.random.Generator,
         n: int | None = None,
+        db_probs: np.ndarray | None = None,
     ):
         self.cfg = config
         self.rng = rng
         self.db_names = db_names
+        self.db_probs = (
+            np.full(len(db_names), 1.0 / len(db_names)) if db_probs is None else db_probs
+        )
         self.direction = np.zeros(0)
         self.speed = np.zeros(0)
         self.timer = np.zeros(0)
@@ -68,13 +75,24 @@ class GoalSampler:
         if fresh.size:
             self.resample(fresh)
 
-    def advance(self, dt: float) -> None:
+    def advance(self, dt: float) -> np.ndarray:
+        """Count down; the characters whose goal (and maybe database) changed now."""
         self.timer -= dt
         due = np.flatnonzero(self.timer <= 0)
         if due.size:
             self.resample(due)
+        return due
+
+    def _switch_databases(self, idx: np.ndarray) -> None:
+        # Redrawn by the training probabilities, so the mix of databases stays as set.
+        redraw = idx[self.rng.random(idx.size) < self.cfg.database_switch_prob]
+        if redraw.size:
+            self.db_index[redraw] = self.rng.choice(
+                len(self.db_names), size=redraw.size, p=self.db_probs
+            )
 
     def resample(self, idx: np.ndarray) -> None:
+        self._switch_databases(idx)
         for k in idx:
             lo, hi = self.cfg.speed_mps.get(
                 self.db_names[self.db_index[k]], self.cfg.default_speed_mps

@@ -138,9 +138,11 @@ class RaconEnv:
         self.sim = BatchSim(SimConfig(num_envs=config.num_envs, threads=config.threads))
         self.n = config.num_envs
         self.max_steps = round(config.episode_s * self.sim.config.control_hz)
-        self.goals = GoalSampler(config.goals, self.table.names, self.rng, n=config.num_envs)
         probs = np.asarray(config.database_probs, dtype=float)
         self.db_probs = probs / probs.sum()
+        self.goals = GoalSampler(
+            config.goals, self.table.names, self.rng, n=config.num_envs, db_probs=self.db_probs
+        )
         n = self.n
         self.db_index = np.zeros(n, dtype=np.int64)
         self.ref_frame = np.zeros(n, dtype=np.int64)
@@ -331,7 +333,9 @@ class RaconEnv:
         final_r = self.retrieval_observation()
         final_c = self.control_observation()
         lengths = np.where(done, self.steps, 0)
-        self.goals.advance(sim.control_dt)
+        changed = self.goals.advance(sim.control_dt)
+        # A database switch takes effect at the next retrieval, as a player's does.
+        self.db_index[changed] = self.goals.db_index[changed]
         self.reset(np.flatnonzero(done))
         return StepResult(
             terms=terms,
