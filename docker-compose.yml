@@ -11,7 +11,9 @@
 # /var/lib/racon/runs: the named volume `checkpoints`, or a folder such as ./runs),
 # RACON_CHECKPOINT (the checkpoint the controller serves instead of the shipped model, e.g.
 # /var/lib/racon/runs/racon/last.safetensors, what the trainer writes),
-# RACON_RETRIEVER_ADMIN_TOKEN, RACON_PRELOAD (databases the retriever stores at start).
+# RACON_RETRIEVER_ADMIN_TOKEN, RACON_PRELOAD (databases the retriever stores at start),
+# RACON_POLICY_RUN (the training run whose published policy versions the controller serves:
+# `racon`, the name of the train profile's config; empty: none).
 name: racon
 
 x-racon: &racon
@@ -93,6 +95,13 @@ services:
       # Watched: loaded when it appears or changes, as the trainer's file does.
       RACON_CONTROLLER_CHECKPOINT: ${RACON_CHECKPOINT:-/opt/racon-models/racon/last.safetensors}
       RACON_CONTROLLER_CHECKPOINT_POLL_S: "5"
+      # The retriever's store (the same Redis URL and prefix): a database POSTed to any
+      # retriever joins the running controllers, no restart (docs/controller.md).
+      RACON_CONTROLLER_REDIS_URL: redis://redis:6379/0
+      RACON_CONTROLLER_REDIS_PREFIX: "racon:"
+      # Set to the trainer's run name (`racon`, below) to hot-swap the policy versions it
+      # publishes to Redis; empty: only the checkpoint file above.
+      RACON_CONTROLLER_POLICY_RUN: ${RACON_POLICY_RUN:-}
       RACON_CONTROLLER_LOG_LEVEL: INFO
       RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
     ports:
@@ -155,6 +164,8 @@ services:
       context: .
       dockerfile: services/trainer/Dockerfile
     image: racon-trainer:0.1.0
+    # Publishes every policy version to Redis under the run name `racon` (the config's name):
+    # RACON_POLICY_RUN=racon makes the controller serve them as they come.
     command: ["racon", "trainer", "serve", "/opt/racon-data/configs/train/racon.yaml"]
     environment:
       RACON_TRAINER_HOST: 0.0.0.0

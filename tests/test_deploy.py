@@ -14,6 +14,8 @@
 - deploy/k8s/*.yaml against the Kubernetes JSON schemas (kubernetes-validate, strict: no
   unknown fields), and the same checks against the code as for compose;
 - the viewer's health checks (Dockerfile, compose, Kubernetes) run against a real gateway;
+- the controllers follow the retrievers' store (the same Redis URL and prefix, or folder) in
+  compose, Kubernetes and `racon up`, and can follow the trainer's published policies;
 - the replica plan of `racon up --retrievers N --controllers N` and the health probe.
 """
 
@@ -35,7 +37,13 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from racon.api.v1 import controller_pb2, retriever_pb2, trainer_pb2
-from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet, probe
+from racon.cli_deploy import (
+    DEFAULT_REDIS_PREFIX,
+    ReplicaError,
+    ReplicaPlan,
+    ReplicaSet,
+    probe,
+)
 from racon.distributed.settings import TrainerSettings, WorkerSettings
 from racon.gateway.settings import GatewaySettings
 from racon.runtime.grpc_options import balanced_target
@@ -319,6 +327,56 @@ def test_compose_environment_ports_and_commands_are_the_ones_the_services_read(
         docker = _dockerfile(REPO / svc["build"]["dockerfile"])
         assert db_path[0] in docker.copy_targets, (name, db_path)
         assert all(p in targets or p in docker.copy_targets for p in db_path), (name, db_path)
+
+
+STORE_ENV = ("RACON_CONTROLLER_REDIS_URL", "RACON_CONTROLLER_REDIS_PREFIX")
+POLICY_RUN_ENV = "RACON_CONTROLLER_POLICY_RUN"
+
+
+def _trainer_run(command: list[str]) -> str:
+    """The run name the trainer publishes its policy versions under: its config's name."""
+    from racon.rl.train import load_train_config
+
+    config = command[command.index("serve") + 1].removeprefix("/opt/racon-data/configs/")
+    return load_train_config(REPO / "configs" / config).name
+
+
+def _check_controller_follows(retriever, controller, trainer, following, run: str, where: str):
+    """The controller's store is the retriever's; with POLICY_RUN it follows the trainer's."""
+    assert retriever.redis_url, f"{where}: the retriever has no Redis"
+    assert controller.redis_url == retriever.redis_url, (where, controller.redis_url)
+    assert controller.redis_prefix == retriever.redis_prefix, (where, controller.redis_prefix)
+    assert controller.store_dir is None and retriever.store_dir is None, where  # Redis is it
+    # Policy versions: none by default (the checkpoint file serves); the trainer's run name
+    # makes the controller serve what the trainer publishes, from the same Redis keys.
+    assert controller.policy_run is None, where
+    assert following.policy_run == run, where
+    assert following.redis_url == trainer.redis_url, where
+    assert following.policy_prefix == trainer.policy_prefix, where
+
+
+def test_compose_controller_follows_the_retrievers_store_and_can_follow_the_trainer(
+    compose, monkeypatch
+):
+    services = compose["services"]
+    names = _env_names(ControllerSettings)
+    env = services["controller"]["environment"]
+    for var in (*STORE_ENV, POLICY_RUN_ENV):
+        assert var in env and var in names, var
+
+    def settings_of(name, variables=None):
+        env = {k: _interpolate(str(v), variables) for k, v in services[name]["environment"].items()}
+        return _check_env(_role(services[name]["command"]).settings, env, monkeypatch, name)
+
+    run = _trainer_run(services["trainer"]["command"])
+    _check_controller_follows(
+        settings_of("retriever"), settings_of("controller"), settings_of("trainer"),
+        settings_of("controller", {"RACON_POLICY_RUN": run}), run, "compose",
+    )  # fmt: skip
+    # The controller reaches that Redis only once the retriever (after Redis) is healthy.
+    assert "redis" in services["retriever"]["depends_on"]
+    # docs/deploy.md says how to follow the trainer.
+    assert f"RACON_POLICY_RUN={run}" in (REPO / "docs" / "deploy.md").read_text()
 
 
 # --- Dockerfiles ------------------------------------------------------------------------------
@@ -753,6 +811,28 @@ def test_kubernetes_workloads_have_probes_resources_and_graceful_termination(mon
     assert services[_host_port(controller_address)[0]]["spec"]["clusterIP"] == "None"
 
 
+def test_kubernetes_controllers_follow_the_retrievers_store_and_can_follow_the_trainer(
+    monkeypatch,
+):
+    containers = {c["name"]: c for _, _, spec in _workloads() for c in spec["containers"]}
+
+    def settings_of(name, **override):
+        c = containers[name]
+        env = {e["name"]: e["value"] for e in c.get("env", []) if "value" in e}
+        return _check_env(_role(c["args"]).settings, {**env, **override}, monkeypatch, name)
+
+    env = {e["name"] for e in containers["controller"]["env"]}
+    names = _env_names(ControllerSettings)
+    for var in (*STORE_ENV, POLICY_RUN_ENV):
+        assert var in env and var in names, var
+    run = _trainer_run(containers["trainer"]["args"])
+    _check_controller_follows(
+        settings_of("retriever"), settings_of("controller"), settings_of("trainer"),
+        settings_of("controller", **{POLICY_RUN_ENV: run}), run, "kubernetes",
+    )  # fmt: skip
+    assert f"`{run}`" in (K8S / "controller.yaml").read_text()  # the comment names the run
+
+
 def test_kubernetes_services_select_pods_and_name_their_ports():
     docs = _k8s_docs()
     templates = [
@@ -866,6 +946,54 @@ def test_replica_plan_gives_each_replica_its_ports_and_every_retriever(monkeypat
         ReplicaPlan(retrievers=2, separate_retriever=False)
     with pytest.raises(ReplicaError):
         ReplicaPlan(controllers=0)
+
+
+def test_replica_plan_controllers_follow_the_retrievers_store(monkeypatch, tmp_path):
+    from racon.database.registry import cache_dir
+    from racon.retrieval.store import open_store
+
+    url = "redis://127.0.0.1:6379/0"
+
+    def first(plan):
+        r = _check_env(RetrieverSettings, plan.retriever_env(0), monkeypatch, "retriever")
+        c = _check_env(ControllerSettings, plan.controller_env(0), monkeypatch, "controller")
+        return r, c
+
+    # With --redis: the same URL and prefix (the retrievers' default one unless given).
+    defaults = {cls.model_fields["redis_prefix"].default
+                for cls in (RetrieverSettings, ControllerSettings)}  # fmt: skip
+    assert defaults == {DEFAULT_REDIS_PREFIX}
+    for prefix in (None, "racon-test-x:"):
+        plan = ReplicaPlan(retrievers=2, controllers=2, redis_url=url, redis_prefix=prefix)
+        for i, j in ((0, 0), (1, 1)):
+            r = _check_env(RetrieverSettings, plan.retriever_env(i), monkeypatch, f"r{i}")
+            c = _check_env(ControllerSettings, plan.controller_env(j), monkeypatch, f"c{j}")
+            assert c.redis_url == r.redis_url == url
+            assert c.redis_prefix == r.redis_prefix == (prefix or DEFAULT_REDIS_PREFIX)
+            assert c.store_dir is None
+    # Without it: the folder the retrievers share, the one given or their own default.
+    r, c = first(ReplicaPlan(retrievers=2, controllers=2, store_dir=tmp_path / "store"))
+    assert c.store_dir == r.store_dir == tmp_path / "store" and c.redis_url is None
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    plan = ReplicaPlan()
+    r, c = first(plan)
+    assert c.store_dir == r.store_dir == cache_dir() / "retriever"
+    assert open_store(None, None).root == c.store_dir  # what a retriever uses when not told
+    assert ReplicaSet(plan).status()["store_dir"] == str(c.store_dir)
+    # The in-process retriever has no folder store to follow; Redis it follows.
+    env = ReplicaPlan(separate_retriever=False).controller_env(0)
+    assert not [k for k in env if "STORE" in k or "REDIS" in k], env
+    plan = ReplicaPlan(separate_retriever=False, redis_url=url)
+    assert _check_env(ControllerSettings, plan.controller_env(0), monkeypatch, "c").redis_url == url
+    # Replicas start with the caller's environment under the plan's: a policy run set there
+    # is followed in the plan's Redis.
+    replicas = ReplicaSet(ReplicaPlan(redis_url=url), env={POLICY_RUN_ENV: "racon"})
+    c = _check_env(ControllerSettings, replicas.controllers[0].env, monkeypatch, "c")
+    assert (c.policy_run, c.redis_url) == ("racon", url)
+    status = replicas.status()
+    assert (status["redis"], status["redis_prefix"], status["store_dir"]) == (
+        url, DEFAULT_REDIS_PREFIX, None
+    )  # fmt: skip
 
 
 def test_replica_set_fails_fast_when_a_replica_dies_before_it_is_healthy():

@@ -4,9 +4,11 @@ Real processes on loopback, real Redis: the shared one at 127.0.0.1:6379 under a
 prefix of this run (deleted afterwards), and, for the Redis restart, a redis-server of
 this test's own on another port (the shared one is never restarted).
 
-The first three tests share one replica set (started once, about 30 s on this machine) and
-run in file order: registration, then SIGKILL of retriever-0, then SIGTERM of
-controller-0; each needs only what the tests before it leave running.
+The first four tests share one replica set (started once, about 30 s on this machine) and
+run in file order: registration (served by the other retriever, then by every controller),
+then SIGKILL of retriever-0, then SIGTERM of controller-0; each needs only what the tests
+before it leave running. The last two start their own: a Redis restart, and the folder
+store of `racon up` without Redis followed by the controller.
 """
 
 from __future__ import annotations
@@ -102,8 +104,16 @@ class Cluster:
 
 
 def _start_cluster(
-    tmp: Path, redis_url: str, retrievers: int, controllers: int, databases: str, slots: int
+    tmp: Path,
+    redis_url: str | None,
+    retrievers: int,
+    controllers: int,
+    databases: str,
+    slots: int,
+    env: dict[str, str] | None = None,
 ) -> Cluster:
+    """``racon up`` with these replicas; without ``redis_url`` they use the folder store
+    that ``env``'s RACON_RETRIEVER_STORE_DIR names."""
     base, step = _port_block(), 10
     prefix = f"racon-test-{uuid.uuid4().hex[:10]}:"
     status_file, log = tmp / "status.json", tmp / "up.log"
@@ -114,12 +124,14 @@ def _start_cluster(
         "RACON_CONTROLLER_THREADS": "1",
         "RACON_CONTROLLER_TORCH_THREADS": "1",
         "RACON_DB_PATH": str(REPO / "data" / "databases"),
+        **(env or {}),
     }
     env.pop("RACON_REDIS_URL", None)
+    redis_args = ["--redis", redis_url] if redis_url else []
     args = [
         sys.executable, "-c", "from racon.cli import app; app()", "up",
         "--retrievers", str(retrievers), "--controllers", str(controllers),
-        "--redis", redis_url, "--databases", databases, "--slots", str(slots),
+        *redis_args, "--databases", databases, "--slots", str(slots),
         "--retriever-port", str(base), "--retriever-http-port", str(base + 1),
         "--controller-port", str(base + 2), "--metrics-port", str(base + 3),
         "--port-step", str(step), "--status-file", str(status_file), "--timeout-s", "150",
@@ -146,6 +158,8 @@ def _stop_cluster(c: Cluster) -> None:
     for r in [*c.status["retrievers"], *c.status["controllers"]]:  # nothing left behind
         with contextlib.suppress(ProcessLookupError):
             os.kill(r["pid"], signal.SIGKILL)
+    if not c.redis_url:
+        return
     with contextlib.suppress(Exception):
         from racon.retrieval.store import RedisStore
 
@@ -259,6 +273,41 @@ class BareLoop:
         return max((b - a for a, b in itertools.pairwise(t)), default=0.0)
 
 
+async def _goal_accepted(address: str, database: str) -> bool:
+    """Whether a Drive stream opened with ``database`` in its first goal gets a frame that
+    follows it (False: the controller refused the name, INVALID_ARGUMENT)."""
+    async with grpc.aio.insecure_channel(address, options=channel_options()) as ch:
+        stub = controller_pb2_grpc.ControllerServiceStub(ch)
+        done = asyncio.Event()
+
+        async def requests():
+            yield goal_request(database=database, direction_rad=0.0, speed_mps=1.0)
+            await done.wait()
+
+        call = stub.Drive(requests(), timeout=30)
+        try:
+            async for resp in call:
+                if resp.HasField("frame"):
+                    return resp.frame.goal.database == database
+        except grpc.aio.AioRpcError as exc:
+            if exc.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                return False
+            raise
+        finally:
+            done.set()
+            call.cancel()
+    return False
+
+
+def _until_accepted(address: str, database: str, timeout_s: float) -> float:
+    """Seconds until a first goal naming ``database`` is accepted by the controller."""
+    t0 = time.monotonic()
+    while not asyncio.run(_goal_accepted(address, database)):
+        assert time.monotonic() - t0 < timeout_s, f"{address} never served {database}"
+        time.sleep(0.1)
+    return time.monotonic() - t0
+
+
 REDIS_OUTAGE_GAP_LIMIT_S = 0.5
 
 
@@ -331,6 +380,23 @@ def test_a_database_registered_on_one_retriever_is_served_by_the_other_within_2s
         print(f"\n{name}: registered on retriever-{src}, served by retriever-{dst} "
               f"{elapsed * 1000:.0f} ms after the 201")  # fmt: skip
         assert elapsed < 2.0
+
+
+def test_a_database_registered_on_a_retriever_reaches_every_controller_without_restart(cluster):
+    # The controllers follow the retrievers' Redis store, under the same key prefix.
+    assert cluster.status["redis_prefix"] == cluster.prefix
+    controllers = [cluster.controller(j)["grpc"] for j in range(2)]
+    pids = [cluster.controller(j)["pid"] for j in range(2)]
+    name = "zombie-live"
+    assert not any(asyncio.run(_goal_accepted(a, name)) for a in controllers)  # unknown yet
+    reply = RestClient(cluster.retriever(1)["rest"]).register(
+        name, [("z.zip", zip_database(ZOMBIE))]
+    )
+    assert reply.status == 201, reply.body
+    waits = [_until_accepted(a, name, timeout_s=20.0) for a in controllers]
+    print(f"\n{name}: a first goal naming it accepted by the controllers "
+          f"{', '.join(f'{w:.2f}' for w in waits)} s after the 201")  # fmt: skip
+    assert all(not _gone(pid) for pid in pids)  # the same processes: no restart
 
 
 def test_controllers_spread_queries_and_survive_sigkill_of_a_retriever(cluster):
@@ -562,5 +628,30 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
             while "after-crash" not in {d["name"] for d in g.databases()}:
                 assert time.monotonic() - t0 < 5.0, "retriever-1 does not follow Redis again"
                 time.sleep(0.05)
+    finally:
+        _stop_cluster(c)
+
+
+# --- without Redis: the folder store -------------------------------------------------------
+
+
+def test_without_redis_the_controller_follows_the_retrievers_folder_store(tmp_path):
+    store = tmp_path / "store"
+    c = _start_cluster(
+        tmp_path, None, retrievers=1, controllers=1, databases="locomotion", slots=2,
+        env={"RACON_RETRIEVER_STORE_DIR": str(store)},
+    )  # fmt: skip
+    try:
+        assert (c.status["store"], c.status["store_dir"]) == ("folder", str(store))
+        ctl = c.controller(0)
+        name = "zombie-folder"
+        assert not asyncio.run(_goal_accepted(ctl["grpc"], name))
+        reply = RestClient(c.retriever(0)["rest"], timeout_s=30).register(
+            name, [("z.zip", zip_database(ZOMBIE))]
+        )
+        assert reply.status == 201, reply.body
+        wait = _until_accepted(ctl["grpc"], name, timeout_s=20.0)
+        print(f"\n{name}: accepted by the controller {wait:.2f} s after the 201 (folder store)")
+        assert not _gone(ctl["pid"])
     finally:
         _stop_cluster(c)

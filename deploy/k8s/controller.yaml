@@ -85,6 +85,16 @@ spec:
               value: /opt/racon-models/racon/last.safetensors
             - name: RACON_CONTROLLER_CHECKPOINT_POLL_S
               value: "5"
+            # The retrievers' store (the same Redis URL and prefix as deploy/k8s/retriever.yaml):
+            # a database POSTed to any retriever joins the running controllers, no restart.
+            - name: RACON_CONTROLLER_REDIS_URL
+              value: redis://redis:6379/0
+            - name: RACON_CONTROLLER_REDIS_PREFIX
+              value: "racon:"
+            # Set to the trainer's run name (`racon`, the name of the config in trainer.yaml)
+            # to hot-swap the policy versions it publishes to Redis; empty: none.
+            - name: RACON_CONTROLLER_POLICY_RUN
+              value: ""
             - name: RACON_CONTROLLER_LOG_LEVEL
               value: INFO
           ports:

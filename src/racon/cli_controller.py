@@ -155,7 +155,10 @@ def up(
     controllers: Annotated[int, typer.Option(help="controller replicas")] = 1,
     redis: Annotated[
         str | None,
-        typer.Option(help="Redis URL shared by the retrievers (default: a shared folder store)"),
+        typer.Option(
+            help="Redis URL shared by the retrievers and followed by the controllers "
+            "(default: a shared folder store)"
+        ),
     ] = None,
     port_step: Annotated[
         int, typer.Option(help="replica i listens on each base port + i * port-step")
@@ -169,7 +172,9 @@ def up(
     With ``--drive COURSE`` (the README's main job) a character is driven on the course, its
     summary printed, and everything stopped. ``--retrievers N --controllers N --redis URL``
     starts replicas (ports: base + i * port-step); the controllers spread their queries over
-    every retriever. Replicas that die are reported, not restarted.
+    every retriever and follow the retrievers' store (RACON_RETRIEVER_REDIS_PREFIX or
+    RACON_RETRIEVER_STORE_DIR, when set, apply to both), so a database registered on a
+    retriever reaches them without a restart. Replicas that die are reported, not restarted.
     """
     from racon.cli_deploy import ReplicaError, ReplicaPlan, ReplicaSet
     from racon.rl.checkpoint import shipped_checkpoint
@@ -184,6 +189,9 @@ def up(
             retrievers=retrievers,
             controllers=controllers,
             redis_url=redis,
+            # The retrievers' store settings from the environment, given to the controllers too.
+            redis_prefix=os.environ.get("RACON_RETRIEVER_REDIS_PREFIX") or None,
+            store_dir=os.environ.get("RACON_RETRIEVER_STORE_DIR") or None,
             databases=databases,
             slots=slots,
             checkpoint=checkpoint,

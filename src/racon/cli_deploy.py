@@ -7,11 +7,15 @@ runs it with a :class:`ReplicaSet`:
 
 - retriever ``i`` listens on ``retriever_port + i * port_step`` (gRPC) and
   ``retriever_http_port + i * port_step`` (REST); with ``--redis`` every retriever follows
-  that registry, without it they share the embedded folder store;
+  that registry (under ``redis_prefix``), without it they share one folder store
+  (``store_dir``, by default ``~/.cache/racon/retriever``);
 - controller ``j`` listens on ``controller_port + j * port_step`` (gRPC) and
   ``metrics_port + j * port_step`` (Prometheus) and is given every retriever as one
   target (``127.0.0.1:50051,127.0.0.1:50151``): its calls are spread over the retrievers
-  that report SERVING (``racon.runtime.grpc_options.balanced_channel_options``).
+  that report SERVING (``racon.runtime.grpc_options.balanced_channel_options``). It follows
+  the retrievers' store (the same Redis URL and prefix, or the same folder), so a database
+  registered with ``POST /databases`` on any retriever reaches it without a restart
+  (``racon.serving.databases``).
 
 Start order: every retriever, until all report SERVING on ``grpc.health.v1``; then every
 controller, likewise. Stop order: controllers first (SIGTERM: they turn NOT_SERVING and
@@ -42,6 +46,9 @@ RETRIEVER_SERVICE = "racon.v1.RetrieverService"
 CONTROLLER_SERVICE = "racon.v1.ControllerService"
 TRAINER_SERVICE = "racon.v1.TrainerService"
 DEFAULT_STOP_S = 25.0  # a controller must be gone this long after SIGTERM (DESIGN, k8s grace)
+# The retrievers' default Redis key prefix (RetrieverSettings.redis_prefix; tested equal),
+# written out so that this module imports nothing heavy.
+DEFAULT_REDIS_PREFIX = "racon:"
 
 
 class ReplicaError(RuntimeError):
@@ -55,6 +62,8 @@ class ReplicaPlan:
     retrievers: int = 1
     controllers: int = 1
     redis_url: str | None = None
+    redis_prefix: str | None = None  # the retrievers' key prefix (None: DEFAULT_REDIS_PREFIX)
+    store_dir: Path | None = None  # without Redis: their folder store (None: the default one)
     databases: str = "locomotion,cartwheel,zombie"
     slots: int = 32
     checkpoint: Path | None = None
@@ -101,6 +110,28 @@ class ReplicaPlan:
             f"{self.host}:{self.retriever_ports(i)[0]}" for i in range(self.retriever_count)
         )
 
+    @property
+    def store_folder(self) -> Path | None:
+        """The folder store the retrievers share and the controllers follow (no Redis)."""
+        if self.redis_url or not self.separate_retriever:
+            return None
+        if self.store_dir is not None:
+            return Path(self.store_dir)
+        from racon.database.registry import cache_dir  # the retrievers' own default
+
+        return cache_dir() / "retriever"
+
+    def _store_env(self, role: str) -> dict[str, str]:
+        """The store settings of a retriever or a controller: the same for both."""
+        prefix = f"RACON_{role.upper()}_"
+        if self.redis_url:
+            return {
+                f"{prefix}REDIS_URL": self.redis_url,
+                f"{prefix}REDIS_PREFIX": self.redis_prefix or DEFAULT_REDIS_PREFIX,
+            }
+        folder = self.store_folder
+        return {} if folder is None else {f"{prefix}STORE_DIR": str(folder)}
+
     def retriever_env(self, i: int) -> dict[str, str]:
         """The RACON_RETRIEVER_* variables of retriever ``i`` (see runtime/settings.py)."""
         grpc_port, http_port = self.retriever_ports(i)
@@ -110,8 +141,7 @@ class ReplicaPlan:
             "RACON_RETRIEVER_HTTP_PORT": str(http_port),
             "RACON_RETRIEVER_PRELOAD": self.databases,
         }
-        if self.redis_url:
-            env["RACON_RETRIEVER_REDIS_URL"] = self.redis_url
+        env.update(self._store_env("retriever"))
         return env
 
     def controller_env(self, j: int) -> dict[str, str]:
@@ -126,6 +156,9 @@ class ReplicaPlan:
         }
         if self.separate_retriever:
             env["RACON_CONTROLLER_RETRIEVER_ADDRESS"] = self.retriever_target
+        # The retrievers' store, followed: what POST /databases adds joins without a restart
+        # (with --redis and the in-process retriever, what others register there joins).
+        env.update(self._store_env("controller"))
         if self.checkpoint is not None:
             env["RACON_CONTROLLER_CHECKPOINT"] = str(self.checkpoint)
         return env
@@ -231,6 +264,8 @@ class ReplicaSet:
             "pid": os.getpid(),
             "store": "redis" if p.redis_url else ("folder" if p.separate_retriever else "none"),
             "redis": p.redis_url,
+            "redis_prefix": (p.redis_prefix or DEFAULT_REDIS_PREFIX) if p.redis_url else None,
+            "store_dir": None if p.store_folder is None else str(p.store_folder),
             "retriever_target": p.retriever_target or "in-process",
             "retrievers": [r.describe() for r in self.retrievers],
             "controllers": [c.describe() for c in self.controllers],

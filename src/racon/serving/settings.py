@@ -67,6 +67,15 @@ class ControllerSettings(BaseSettings):
     seed: int = 0
     log_level: str = Field("INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
 
+    @field_validator("redis_url", "store_dir", "policy_run", mode="before")
+    @classmethod
+    def _blank_is_unset(cls, value):
+        # An empty variable (``RACON_CONTROLLER_POLICY_RUN=`` in a deployment file) means
+        # unset; an empty STORE_DIR would otherwise follow the working directory.
+        if isinstance(value, str) and not value.strip():
+            return None
+        return value
+
     @field_validator("databases", mode="before")
     @classmethod
     def _split(cls, value):
