@@ -152,12 +152,8 @@ def worker(
     from racon.distributed.client import TrainerClient
     from racon.distributed.errors import BadRequest, TrainerFull
     from racon.distributed.settings import WorkerSettings
-    from racon.distributed.worker import (
-        RolloutWorker,
-        TrainerLost,
-        local_retriever,
-        remote_retriever,
-    )
+    from racon.distributed.worker import RolloutWorker, TrainerLost, remote_retriever
+    from racon.retrieval.retriever import local_retriever
     from racon.runtime.logs import setup_logging
 
     try:

@@ -9,11 +9,12 @@ import grpc
 import numpy as np
 
 from racon.api import convert
-from racon.api.retriever_service import ERROR_KEY
 from racon.api.v1 import retriever_pb2 as pb
 from racon.api.v1 import retriever_pb2_grpc as pb_grpc
 from racon.database.features import LOCOMOTION_V1
 from racon.retrieval import retriever as lib
+from racon.runtime.grpc_client import BlockingClient
+from racon.runtime.grpc_errors import ServiceErrors
 from racon.runtime.grpc_options import (
     DEFAULT_DEADLINE_S,
     WATCH_DEADLINE_S,
@@ -23,30 +24,24 @@ from racon.runtime.grpc_options import (
 
 SERVICE = pb.DESCRIPTOR.services_by_name["RetrieverService"].full_name
 
-ERRORS = {
-    cls.__name__: cls
-    for cls in (lib.UnknownDatabase, lib.LayoutMismatch, lib.BadQuery, lib.RetrievalError)
-}
-
 
 class RetrieverUnavailable(ConnectionError):
     """The retriever could not answer (unreachable, deadline exceeded, internal error)."""
 
 
-def translate(err: grpc.RpcError) -> Exception:
-    """The library exception a status stands for, or RetrieverUnavailable."""
-    code, details = err.code(), err.details() or ""
-    kind = dict(err.trailing_metadata() or ()).get(ERROR_KEY)
-    if kind in ERRORS:
-        return ERRORS[kind](details)
-    if code == grpc.StatusCode.NOT_FOUND:
-        return lib.UnknownDatabase(details)
-    if code == grpc.StatusCode.INVALID_ARGUMENT:
-        return lib.BadQuery(details)
-    return RetrieverUnavailable(f"retriever call failed: {code.name}: {details}")
+ERRORS = ServiceErrors(
+    service="retriever",
+    by_name={
+        cls.__name__: cls
+        for cls in (lib.UnknownDatabase, lib.LayoutMismatch, lib.BadQuery, lib.RetrievalError)
+    },
+    not_found=lib.UnknownDatabase,
+    invalid_argument=lib.BadQuery,
+    unavailable=RetrieverUnavailable,
+)
 
 
-class GrpcRetriever:
+class GrpcRetriever(BlockingClient):
     """A remote retriever; every call carries a deadline (``timeout_s``).
 
     ``target`` may name several replicas (``"10.0.0.5:50051,10.0.0.6:50051"``) or a name
@@ -55,24 +50,11 @@ class GrpcRetriever:
     (``racon.runtime.grpc_options.balanced_channel_options``)."""
 
     def __init__(self, target: str, timeout_s: float = DEFAULT_DEADLINE_S):
-        self.target = target
-        self.timeout_s = timeout_s
-        self._channel = grpc.insecure_channel(
+        channel = grpc.insecure_channel(
             balanced_target(target), options=balanced_channel_options(SERVICE, SERVICE)
         )
-        self._stub = pb_grpc.RetrieverServiceStub(self._channel)
-
-    def _call(self, method, request, timeout_s: float | None = None):
-        try:
-            return method(request, timeout=timeout_s or self.timeout_s)
-        except grpc.RpcError as err:
-            raise translate(err) from None
-
-    def wait_ready(self, timeout_s: float = 10.0) -> None:
-        try:
-            grpc.channel_ready_future(self._channel).result(timeout=timeout_s)
-        except grpc.FutureTimeoutError as exc:
-            raise RetrieverUnavailable(f"no retriever at {self.target}") from exc
+        super().__init__(target, channel, timeout_s, ERRORS)
+        self._stub = pb_grpc.RetrieverServiceStub(channel)
 
     def retrieve(
         self,
@@ -128,15 +110,6 @@ class GrpcRetriever:
                 )
         except grpc.RpcError as err:
             if err.code() != grpc.StatusCode.CANCELLED:
-                raise translate(err) from None
+                raise self.errors.translate(err) from None
         finally:
             stream.cancel()
-
-    def close(self) -> None:
-        self._channel.close()
-
-    def __enter__(self) -> GrpcRetriever:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -15,8 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
-import threading
 from dataclasses import dataclass, field
 
 import torch
@@ -26,7 +24,12 @@ from racon.api.v1 import controller_pb2_grpc
 from racon.database import registry
 from racon.database.clipdb import DatabaseError
 from racon.retrieval.store import open_store
-from racon.runtime.grpc_server import GrpcServer, start_grpc_server
+from racon.runtime.grpc_server import (
+    GrpcServer,
+    ThreadedProcess,
+    serve_until_signal,
+    start_grpc_server,
+)
 from racon.serving.controller import Controller, ControllerConfig
 from racon.serving.databases import DatabaseFollower
 from racon.serving.hub import ControllerHub
@@ -55,12 +58,9 @@ def connect_retriever(settings: ControllerSettings, databases: dict):
             for name in missing:
                 databases.pop(name)
         return remote, settings.retriever_address
-    from racon.retrieval.retriever import LocalRetriever
+    from racon.retrieval.retriever import local_retriever
 
-    local = LocalRetriever()
-    for name, db in databases.items():
-        local.register(name, db)
-    return local, "in-process"
+    return local_retriever(databases), "in-process"
 
 
 def load_databases(names: list[str]) -> dict:
@@ -180,43 +180,12 @@ class ControllerProcess:
             close()
 
     async def serve_forever(self) -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await self.start()
-        try:
-            await stop.wait()
-        finally:
-            log.info("stopping: NOT_SERVING, ending streams")
-            await self.stop()
+        await serve_until_signal(self, log, "stopping: NOT_SERVING, ending streams")
 
 
-class ThreadedController:
+class ThreadedController(ThreadedProcess[ControllerProcess]):
     """A controller process on a private event loop in a background thread (tests, benchmarks)."""
 
     def __init__(self, settings: ControllerSettings):
         self.settings = settings
-        self.loop = asyncio.new_event_loop()
-        self.process = ControllerProcess(settings)
-        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-
-    def call(self, coro, timeout: float = 60.0):
-        """Run a coroutine on the server's loop and wait for its result."""
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout=timeout)
-
-    def __enter__(self) -> ControllerProcess:
-        self._thread.start()
-        try:
-            self.call(self.process.start(), timeout=120)
-        except BaseException:
-            self.__exit__()
-            raise
-        return self.process
-
-    def __exit__(self, *exc) -> None:
-        with contextlib.suppress(Exception):
-            self.call(self.process.stop(), timeout=30)
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._thread.join(timeout=10)
-        self.loop.close()
+        super().__init__(ControllerProcess(settings))

@@ -21,10 +21,10 @@ from racon.retrieval.retriever import (
     RetrievalError,
     UnknownDatabase,
 )
+from racon.runtime.grpc_errors import error_metadata
 from racon.runtime.metrics import RetrieverMetrics
 
 log = logging.getLogger(__name__)
-ERROR_KEY = "racon-error"
 BATCH_IN_THREAD = 32  # batches at least this large run off the event loop (hnswlib frees the GIL)
 
 
@@ -39,7 +39,7 @@ def status_of(exc: RetrievalError) -> grpc.StatusCode:
 async def _abort(context: grpc.aio.ServicerContext, exc: RetrievalError, status: dict):
     code = status_of(exc)
     status["code"] = code.name
-    await context.abort(code, str(exc), trailing_metadata=((ERROR_KEY, type(exc).__name__),))
+    await context.abort(code, str(exc), trailing_metadata=error_metadata(exc))
 
 
 class RetrieverService(pb_grpc.RetrieverServiceServicer):

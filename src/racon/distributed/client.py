@@ -22,11 +22,18 @@ from racon.distributed.errors import (
     TrainerUnavailable,
     UnknownWorker,
 )
+from racon.runtime.grpc_client import BlockingClient
+from racon.runtime.grpc_errors import ServiceErrors
 from racon.runtime.grpc_options import DEFAULT_DEADLINE_S, channel_options
 
-ERROR_KEY = "racon-error"
 CHUNK_BYTES = 1 << 20
-ERRORS = {cls.__name__: cls for cls in (UnknownWorker, BadRollout, TrainerFull, BadRequest)}
+ERRORS = ServiceErrors(
+    service="trainer",
+    by_name={cls.__name__: cls for cls in (UnknownWorker, BadRollout, TrainerFull, BadRequest)},
+    not_found=UnknownWorker,
+    invalid_argument=BadRequest,
+    unavailable=TrainerUnavailable,
+)
 ACTIONS = {
     pb.POLICY_ACTION_COLLECT: Action.COLLECT,
     pb.POLICY_ACTION_WAIT: Action.WAIT,
@@ -47,18 +54,6 @@ WORKER_STATES = {
     pb.WORKER_STATE_COLLECTING: "collecting",
     pb.WORKER_STATE_SUBMITTED: "submitted",
 }
-
-
-def translate(err: grpc.RpcError) -> Exception:
-    code, details = err.code(), err.details() or ""
-    kind = dict(err.trailing_metadata() or ()).get(ERROR_KEY)
-    if kind in ERRORS:
-        return ERRORS[kind](details)
-    if code == grpc.StatusCode.NOT_FOUND:
-        return UnknownWorker(details)
-    if code == grpc.StatusCode.INVALID_ARGUMENT:
-        return BadRequest(details)
-    return TrainerUnavailable(f"trainer call failed: {code.name}: {details}")
 
 
 @dataclass
@@ -131,30 +126,17 @@ def status_dict(resp: pb.GetStatusResponse) -> dict:
     }
 
 
-class TrainerClient:
+class TrainerClient(BlockingClient):
     def __init__(
         self,
         target: str,
         timeout_s: float = DEFAULT_DEADLINE_S,
         submit_timeout_s: float = 120.0,
     ):
-        self.target = target
-        self.timeout_s = timeout_s
+        channel = grpc.insecure_channel(target, options=channel_options())
+        super().__init__(target, channel, timeout_s, ERRORS)
         self.submit_timeout_s = submit_timeout_s
-        self._channel = grpc.insecure_channel(target, options=channel_options())
-        self._stub = pb_grpc.TrainerServiceStub(self._channel)
-
-    def _call(self, method, request, timeout_s: float | None = None):
-        try:
-            return method(request, timeout=timeout_s or self.timeout_s)
-        except grpc.RpcError as err:
-            raise translate(err) from None
-
-    def wait_ready(self, timeout_s: float = 10.0) -> None:
-        try:
-            grpc.channel_ready_future(self._channel).result(timeout=timeout_s)
-        except grpc.FutureTimeoutError as exc:
-            raise TrainerUnavailable(f"no trainer at {self.target}") from exc
+        self._stub = pb_grpc.TrainerServiceStub(channel)
 
     def register(self, name: str, num_envs: int = 0) -> Registration:
         r = self._call(
@@ -198,7 +180,7 @@ class TrainerClient:
         try:
             r = self._stub.SubmitRollout(chunks(header, payload), timeout=self.submit_timeout_s)
         except grpc.RpcError as err:
-            raise translate(err) from None
+            raise self.errors.translate(err) from None
         return VERDICTS.get(r.verdict, Verdict.UNEXPECTED), r.policy_version, r.detail
 
     def leave(self, worker_id: str) -> None:
@@ -206,12 +188,3 @@ class TrainerClient:
 
     def status(self) -> dict:
         return status_dict(self._call(self._stub.GetStatus, pb.GetStatusRequest()))
-
-    def close(self) -> None:
-        self._channel.close()
-
-    def __enter__(self) -> TrainerClient:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -11,20 +11,23 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from racon.database.features import LOCOMOTION_V1
 from racon.distributed.codec import RolloutSpec, encode_policy
-from racon.rl.networks import GaussianPolicy, RetrievalPolicy
 from racon.rl.rollout import merge
-from racon.rl.train import MetricsLog, TrainConfig, Trainer, config_to_dict
+from racon.rl.train import (
+    MetricsLog,
+    TrainConfig,
+    Trainer,
+    config_to_dict,
+    control_policy,
+    retrieval_policy,
+)
 
 LEARNER_ENVS = 1
 
 
 def build_policies(cfg: TrainConfig, obs_r: int, obs_c: int, act_c: int):
-    """The controller and retrieval policies exactly as ``Trainer`` builds them."""
-    ctrl = GaussianPolicy(obs_c, act_c, cfg.policy_hidden, cfg.init_log_std)
-    retr = RetrievalPolicy(obs_r, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5)
-    return ctrl, retr
+    """The controller and retrieval policies as ``Trainer`` builds them."""
+    return control_policy(cfg, obs_c, act_c), retrieval_policy(cfg, obs_r)
 
 
 class Learner:

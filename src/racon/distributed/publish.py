@@ -25,6 +25,26 @@ class PublishError(RuntimeError):
     """Redis could not be reached or refused the write."""
 
 
+@dataclass(frozen=True)
+class PolicyKeys:
+    """The Redis names of one run's policies (the table above); the trainer writes them and
+    serving controllers read them, so both take them from here."""
+
+    prefix: str
+    run: str
+
+    def version(self, version: int) -> str:
+        return f"{self.prefix}{self.run}:v{version}"
+
+    @property
+    def latest(self) -> str:
+        return f"{self.prefix}{self.run}:latest"
+
+    @property
+    def channel(self) -> str:
+        return f"{self.prefix}{self.run}:events"
+
+
 @dataclass
 class PolicyPublisher:
     url: str
@@ -36,6 +56,7 @@ class PolicyPublisher:
     def __post_init__(self) -> None:
         import redis
 
+        self.keys = PolicyKeys(self.prefix, self.run)
         self._errors = (redis.RedisError, OSError)
         self._redis = redis.Redis.from_url(
             self.url, socket_timeout=self.timeout_s, socket_connect_timeout=self.timeout_s
@@ -45,19 +66,8 @@ class PolicyPublisher:
         except self._errors as exc:
             raise PublishError(f"no Redis at {self.url}: {exc}") from exc
 
-    def key(self, version: int) -> str:
-        return f"{self.prefix}{self.run}:v{version}"
-
-    @property
-    def latest_key(self) -> str:
-        return f"{self.prefix}{self.run}:latest"
-
-    @property
-    def channel(self) -> str:
-        return f"{self.prefix}{self.run}:events"
-
     def publish(self, version: int, blob: bytes, iteration: int, samples: int) -> str:
-        key = self.key(version)
+        key = self.keys.version(version)
         info = {
             "version": version,
             "key": key,
@@ -69,10 +79,10 @@ class PolicyPublisher:
         try:
             pipe = self._redis.pipeline(transaction=True)
             pipe.set(key, blob)
-            pipe.hset(self.latest_key, mapping=info)
+            pipe.hset(self.keys.latest, mapping=info)
             if version - self.keep >= 0:
-                pipe.delete(self.key(version - self.keep))
-            pipe.publish(self.channel, str(version))
+                pipe.delete(self.keys.version(version - self.keep))
+            pipe.publish(self.keys.channel, str(version))
             pipe.execute()
         except self._errors as exc:
             raise PublishError(f"publishing v{version} to {self.url} failed: {exc}") from exc
@@ -90,7 +100,7 @@ def latest_policy(
 
     r = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
     try:
-        info = r.hgetall(f"{prefix}{run}:latest")
+        info = r.hgetall(PolicyKeys(prefix, run).latest)
         if not info:
             return None
         blob = r.get(info[b"key"].decode())

@@ -11,10 +11,10 @@ import grpc
 
 from racon.api.v1 import trainer_pb2 as pb
 from racon.api.v1 import trainer_pb2_grpc as pb_grpc
-from racon.distributed.client import ERROR_KEY
 from racon.distributed.coordinator import Action, Verdict
 from racon.distributed.errors import BadRequest, BadRollout, TrainerFull, UnknownWorker
 from racon.distributed.server import TrainerHub
+from racon.runtime.grpc_errors import error_metadata
 
 _CODES = {
     UnknownWorker: grpc.StatusCode.NOT_FOUND,
@@ -46,9 +46,7 @@ _WORKER_STATES = {
 
 
 async def _abort(context, exc: Exception, code: grpc.StatusCode | None = None):
-    await context.abort(
-        code or _CODES[type(exc)], str(exc), trailing_metadata=((ERROR_KEY, type(exc).__name__),)
-    )
+    await context.abort(code or _CODES[type(exc)], str(exc), trailing_metadata=error_metadata(exc))
 
 
 class TrainerService(pb_grpc.TrainerServiceServicer):

@@ -24,12 +24,11 @@ from dataclasses import dataclass
 
 import torch
 
-from racon.database import registry
 from racon.distributed.codec import encode_rollout, load_policy_bytes
 from racon.distributed.coordinator import Action, Verdict
 from racon.distributed.errors import BadRollout, TrainerUnavailable, UnknownWorker
 from racon.distributed.learner import build_policies
-from racon.env.racon_env import RaconEnv
+from racon.retrieval.retriever import local_retriever
 from racon.rl import train as rl_train
 from racon.rl.rollout import collect_rollout
 
@@ -43,15 +42,6 @@ class TrainerLost(ConnectionError):
 def train_config_from_json(text: str) -> rl_train.TrainConfig:
     """The TrainConfig a trainer sent (JSON of ``config_to_dict``)."""
     return rl_train.train_config_from_dict(json.loads(text))
-
-
-def local_retriever(dbs: dict):
-    from racon.retrieval.retriever import LocalRetriever
-
-    r = LocalRetriever()
-    for name, db in dbs.items():
-        r.register(name, db)
-    return r
 
 
 def remote_retriever(target: str, timeout_s: float = 10.0) -> Callable[[dict], object]:
@@ -152,8 +142,7 @@ class RolloutWorker:
         env_cfg = dataclasses.replace(
             cfg.env, num_envs=reg.num_envs, threads=self.env_threads or cfg.env.threads
         )
-        dbs = {n: registry.load(n) for n in cfg.env.databases}
-        self.env = RaconEnv(env_cfg, dbs, self.make_retriever(dbs), seed=int(reg.seed))
+        self.env = rl_train.build_env(env_cfg, int(reg.seed), self.make_retriever)
         self.cfg = cfg
         self.ctrl, self.retr = build_policies(
             cfg,

@@ -267,6 +267,14 @@ class LocalRetriever:
         return name in self._entries
 
 
+def local_retriever(databases: dict[str, ClipDatabase]) -> LocalRetriever:
+    """A LocalRetriever (default index) serving each database under its key."""
+    retriever = LocalRetriever()
+    for name, db in databases.items():
+        retriever.register(name, db)
+    return retriever
+
+
 @dataclass
 class ClipWindow:
     """Frames of retrieved clips, looked up in the database (the *values* of retrieval)."""

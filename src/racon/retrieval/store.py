@@ -41,6 +41,7 @@ from racon.database.clipdb import (
     DatabaseError,
 )
 from racon.retrieval.retriever import RetrievalError, UnknownDatabase
+from racon.runtime.redis_channel import ChannelWaiter
 
 NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,63}$")
 MANIFEST_ARRAY = "manifest_json"  # the manifest as UTF-8 bytes inside the npz blob
@@ -313,8 +314,7 @@ class RedisStore:
             raise StoreError(f"cannot reach Redis at {url}: {exc}") from exc
         self._commit = self._redis.register_script(_COMMIT)
         self._delete = self._redis.register_script(_DELETE)
-        self._pubsub = None
-        self._closed = False
+        self._changes = ChannelWaiter(self._redis, self.channel)
 
     def describe(self) -> str:
         return f"Redis store {self.url} (prefix '{self.prefix}')"
@@ -407,21 +407,7 @@ class RedisStore:
 
     def wait(self, timeout: float) -> bool:
         """Wait for a message on the changes channel (subscribed on first use)."""
-        if self._closed:
-            return False
-        try:
-            if self._pubsub is None:
-                self._pubsub = self._redis.pubsub(ignore_subscribe_messages=True)
-                self._pubsub.subscribe(self.channel)
-            message = self._pubsub.get_message(timeout=timeout)
-            # Drain what else arrived: the follower rereads the whole listing anyway.
-            while message is not None and self._pubsub.get_message(timeout=0) is not None:
-                pass
-            return message is not None
-        except Exception:  # connection lost: the follower's poll catches up later
-            self._pubsub = None
-            time.sleep(min(timeout, 0.5))
-            return False
+        return self._changes.wait(timeout)
 
     def purge(self) -> int:
         """Delete every key under the prefix (tests, `racon retriever purge`)."""
@@ -431,10 +417,7 @@ class RedisStore:
         return len(keys)
 
     def close(self) -> None:
-        self._closed = True
-        if self._pubsub is not None:
-            with contextlib.suppress(Exception):
-                self._pubsub.close()
+        self._changes.close()
         self._redis.close()
 
 

@@ -25,7 +25,7 @@ from racon.database.features import LOCOMOTION_V1
 from racon.env.goals import GoalConfig
 from racon.env.observations import DISC_STATE_DIM
 from racon.env.racon_env import EnvConfig, RaconEnv
-from racon.retrieval.retriever import LocalRetriever
+from racon.retrieval.retriever import local_retriever
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, gae, ppo_update
@@ -135,6 +135,23 @@ def config_to_dict(cfg) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=list))
 
 
+# --- what a config builds (here and in the rollout workers, which must match) ---------------
+
+
+def build_env(env_cfg: EnvConfig, seed: int, make_retriever=local_retriever) -> RaconEnv:
+    """The environments over ``env_cfg``'s databases, searched by ``make_retriever(dbs)``."""
+    dbs = {n: registry.load(n) for n in env_cfg.databases}
+    return RaconEnv(env_cfg, dbs, make_retriever(dbs), seed=seed)
+
+
+def control_policy(cfg: TrainConfig, obs_dim: int, act_dim: int) -> GaussianPolicy:
+    return GaussianPolicy(obs_dim, act_dim, cfg.policy_hidden, cfg.init_log_std)
+
+
+def retrieval_policy(cfg: TrainConfig, obs_dim: int) -> RetrievalPolicy:
+    return RetrievalPolicy(obs_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5)
+
+
 # --- the trainer --------------------------------------------------------------------------
 
 
@@ -145,19 +162,14 @@ class Trainer:
         torch.set_num_threads(cfg.torch_threads)
         self.run_dir = Path(run_dir or Path(cfg.out_dir) / cfg.name)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        dbs = {n: registry.load(n) for n in cfg.env.databases}
-        self.retriever = LocalRetriever()
-        for name, db in dbs.items():
-            self.retriever.register(name, db)
-        self.env = RaconEnv(cfg.env, dbs, self.retriever, seed=cfg.seed)
-        env = self.env
+        self.env = env = build_env(cfg.env, cfg.seed)
+        self.retriever = env.retriever
         r_dim = env.retrieval_observation().shape[1]
         c_dim = env.control_observation().shape[1]
-        self.ctrl = GaussianPolicy(c_dim, env.sim.nu, cfg.policy_hidden, cfg.init_log_std)
+        # The order of construction draws each network's initial weights from the seed.
+        self.ctrl = control_policy(cfg, c_dim, env.sim.nu)
         self.ctrl_critic = Critic(c_dim, cfg.critic_hidden)
-        self.retr = RetrievalPolicy(
-            r_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5
-        )
+        self.retr = retrieval_policy(cfg, r_dim)
         self.retr_critic = Critic(r_dim, cfg.critic_hidden)
         disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
         self.disc = Discriminator(disc_in, cfg.disc.hidden)

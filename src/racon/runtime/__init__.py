@@ -1,1 +1,2 @@
-"""What the services share: settings, gRPC options, servers, health and logging."""
+"""What the services share: settings, gRPC options, servers and clients, health, logging
+and Redis change notifications."""

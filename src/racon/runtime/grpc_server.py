@@ -1,10 +1,17 @@
 """A grpc.aio server with what every racon server carries: the shared options, standard
-health checking (grpc.health.v1) and server reflection."""
+health checking (grpc.health.v1) and server reflection; and the two ways a server process
+(anything with ``start`` and ``stop`` coroutines) runs: until a signal, or on a thread."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import logging
+import signal
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
@@ -57,3 +64,59 @@ async def start_grpc_server(
     out = GrpcServer(server, health_servicer, bound, tuple(service_names))
     await out.set_serving(False)
     return out
+
+
+class ServerProcess(Protocol):
+    """What the two runners below need of a process."""
+
+    async def start(self) -> object: ...
+
+    async def stop(self) -> None: ...
+
+
+async def serve_until_signal(process: ServerProcess, log: logging.Logger, stopping: str) -> None:
+    """Start ``process`` and run it until SIGINT or SIGTERM; then log ``stopping`` (on the
+    process's own logger) and stop it."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await process.start()
+    try:
+        await stop.wait()
+    finally:
+        log.info(stopping)
+        await process.stop()
+
+
+P = TypeVar("P", bound=ServerProcess)
+
+
+class ThreadedProcess(Generic[P]):
+    """A server process on a private event loop in a background thread (tests, benchmarks);
+    ``with`` starts it and gives the process, leaving stops it."""
+
+    def __init__(self, process: P):
+        self.loop = asyncio.new_event_loop()
+        self.process = process
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+
+    def call(self, coro, timeout: float = 60.0):
+        """Run a coroutine on the server's loop and wait for its result."""
+        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout=timeout)
+
+    def __enter__(self) -> P:
+        self._thread.start()
+        try:
+            self.call(self.process.start(), timeout=120)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self.process
+
+    def __exit__(self, *exc) -> None:
+        with contextlib.suppress(Exception):
+            self.call(self.process.stop(), timeout=30)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(timeout=10)
+        self.loop.close()

@@ -10,8 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
-import threading
 from dataclasses import dataclass, field
 
 import uvicorn
@@ -24,7 +22,12 @@ from racon.database.clipdb import DatabaseError
 from racon.retrieval.retriever import LocalRetriever
 from racon.retrieval.store import DatabaseExists, DatabaseStore, open_store
 from racon.retrieval.sync import StoreFollower
-from racon.runtime.grpc_server import GrpcServer, start_grpc_server
+from racon.runtime.grpc_server import (
+    GrpcServer,
+    ThreadedProcess,
+    serve_until_signal,
+    start_grpc_server,
+)
 from racon.runtime.metrics import RetrieverMetrics
 from racon.runtime.settings import RetrieverSettings
 
@@ -146,41 +149,12 @@ class RetrieverProcess:
             self.store.close()
 
     async def serve_forever(self) -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await self.start()
-        try:
-            await stop.wait()
-        finally:
-            log.info("stopping")
-            await self.stop()
+        await serve_until_signal(self, log, "stopping")
 
 
-class ThreadedRetriever:
+class ThreadedRetriever(ThreadedProcess[RetrieverProcess]):
     """A retriever process on a private event loop in a background thread (tests, benchmarks)."""
 
     def __init__(self, settings: RetrieverSettings):
         self.settings = settings
-        self.loop = asyncio.new_event_loop()
-        self.process = RetrieverProcess(settings)
-        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-
-    def __enter__(self) -> RetrieverProcess:
-        self._thread.start()
-        fut = asyncio.run_coroutine_threadsafe(self.process.start(), self.loop)
-        try:
-            fut.result(timeout=120)
-        except BaseException:
-            self.__exit__()
-            raise
-        return self.process
-
-    def __exit__(self, *exc) -> None:
-        fut = asyncio.run_coroutine_threadsafe(self.process.stop(), self.loop)
-        with contextlib.suppress(Exception):
-            fut.result(timeout=30)
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._thread.join(timeout=10)
-        self.loop.close()
+        super().__init__(RetrieverProcess(settings))

@@ -99,16 +99,13 @@ def bench_sim(
     from mujoco import rollout
 
     from racon.database import registry
-    from racon.retrieval.retriever import LocalRetriever
+    from racon.retrieval.retriever import local_retriever
     from racon.serving.controller import Controller, ControllerConfig
     from racon.serving.goals import GoalInput
 
     torch.set_num_threads(torch_threads)
     dbs = {n: registry.load(n) for n in databases}
-    retriever = LocalRetriever()
-    for name, db in dbs.items():
-        retriever.register(name, db)
-    ctl = Controller(dbs, retriever, ControllerConfig(slots=slots, threads=threads))
+    ctl = Controller(dbs, local_retriever(dbs), ControllerConfig(slots=slots, threads=threads))
     ctl.policy = random_policy(ctl, hidden)
     rng = np.random.default_rng(0)
     for k in range(slots):

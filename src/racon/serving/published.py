@@ -9,12 +9,11 @@ announcement arrives, or every ``poll_s`` in case one was missed, and loads each
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import time
 from dataclasses import dataclass
 
-from racon.distributed.publish import DEFAULT_PREFIX
+from racon.distributed.publish import DEFAULT_PREFIX, PolicyKeys
+from racon.runtime.redis_channel import ChannelWaiter
 
 
 class PolicyRegistryError(RuntimeError):
@@ -35,32 +34,24 @@ class PolicyFeed:
         import redis
 
         self.run = run
-        self.prefix = prefix
+        self.keys = PolicyKeys(prefix, run)
         self._errors = (redis.RedisError, OSError)
         self._redis = redis.Redis.from_url(
             url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s
         )
-        self._pubsub = None
-        self._closed = False
+        self._announcements = ChannelWaiter(self._redis, self.keys.channel)
         try:
-            self._subscribe()  # before the first ``latest``: no announcement falls between
+            # Before the first ``latest``: no announcement falls between.
+            self._announcements.subscribe()
         except self._errors as exc:
             raise PolicyRegistryError(f"cannot reach Redis for policy run '{run}': {exc}") from exc
-
-    @property
-    def latest_key(self) -> str:
-        return f"{self.prefix}{self.run}:latest"
-
-    @property
-    def channel(self) -> str:
-        return f"{self.prefix}{self.run}:events"
 
     def latest(self) -> PublishedVersion | None:
         """The newest published version, or None while nothing is published."""
         try:
-            info = self._redis.hgetall(self.latest_key)
+            info = self._redis.hgetall(self.keys.latest)
         except self._errors as exc:
-            raise PolicyRegistryError(f"reading {self.latest_key}: {exc}") from exc
+            raise PolicyRegistryError(f"reading {self.keys.latest}: {exc}") from exc
         if not info:
             return None
         return PublishedVersion(
@@ -78,29 +69,10 @@ class PolicyFeed:
             raise PolicyRegistryError(f"{published.key} changed while being read")
         return blob
 
-    def _subscribe(self) -> None:
-        self._pubsub = self._redis.pubsub(ignore_subscribe_messages=True)
-        self._pubsub.subscribe(self.channel)
-
     def wait(self, timeout: float) -> bool:
         """Block until a version is announced (True) or ``timeout`` s passed (False)."""
-        if self._closed:
-            return False
-        try:
-            if self._pubsub is None:
-                self._subscribe()
-            message = self._pubsub.get_message(timeout=timeout)
-            while message is not None and self._pubsub.get_message(timeout=0) is not None:
-                pass  # only the newest version matters
-            return message is not None
-        except Exception:  # connection lost: the poll catches up once it is back
-            self._pubsub = None
-            time.sleep(min(timeout, 0.5))
-            return False
+        return self._announcements.wait(timeout)
 
     def close(self) -> None:
-        self._closed = True
-        if self._pubsub is not None:
-            with contextlib.suppress(Exception):
-                self._pubsub.close()
+        self._announcements.close()
         self._redis.close()
