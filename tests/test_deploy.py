@@ -659,7 +659,7 @@ def test_torch_is_the_cpu_build_of_2_13_0(path):
     d = Dockerfile(path)
     build_runs = d.ops("RUN", d.stage("build"))
     installs = [r for r in build_runs if "pip install" in r]
-    if path.parent.name == "retriever":
+    if path.parent.name in ("retriever", "viewer"):
         assert not any("torch" in r or "train]" in r for r in installs)
         return
     assert installs[0] == TORCH_CPU, installs
@@ -667,10 +667,11 @@ def test_torch_is_the_cpu_build_of_2_13_0(path):
     assert "torch==2.13.0" in (REPO / "constraints.txt").read_text().split()
 
 
-def test_the_retriever_image_needs_no_torch():
+def test_the_retriever_and_viewer_images_need_no_torch():
     code = (
         "import sys; from racon.cli import app; import racon.runtime.retriever_server; "
-        "import racon.cli_deploy; sys.exit(int('torch' in sys.modules))"
+        "import racon.cli_deploy; import racon.gateway.server; "
+        "sys.exit(int('torch' in sys.modules))"
     )
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
 

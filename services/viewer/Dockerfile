@@ -31,14 +31,12 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PATH=/opt/racon/bin:$PATH
 RUN python -m venv /opt/racon
-# The gateway runs no policy, but its controller client imports racon.serving.controller,
-# which imports the checkpoint loader: torch (the CPU build of 2.13.0, as in the controller
-# image) and safetensors are needed to start it.
-RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0
+# The gateway runs no policy and imports nothing of torch (a test checks), so the image
+# holds the services' dependencies only.
 WORKDIR /src
 COPY pyproject.toml constraints.txt README.md ./
 COPY src ./src
-RUN pip install -c constraints.txt '.[services,train]'
+RUN pip install -c constraints.txt '.[services]'
 
 FROM ${PYTHON_IMAGE} AS runtime
 RUN groupadd --system --gid 10001 racon \

@@ -17,8 +17,7 @@ from collections.abc import AsyncIterator
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from racon.api.controller_convert import goal_request
-from racon.api.controller_service import SERVICE_NAME
+from racon.api.controller_convert import SERVICE_NAME, goal_request
 from racon.api.v1 import controller_pb2 as pb
 from racon.api.v1 import controller_pb2_grpc as pb_grpc
 from racon.runtime.grpc_options import DEFAULT_DEADLINE_S, WATCH_DEADLINE_S, channel_options

@@ -7,10 +7,13 @@ Nothing is checked here beyond the message's shape: the values go to
 from __future__ import annotations
 
 from racon.api.v1 import controller_pb2 as pb
-from racon.serving.controller import KINEMATIC, PHYSICS
 from racon.serving.goals import GoalInput
+from racon.serving.modes import KINEMATIC, PHYSICS
 from racon.serving.session import ErrorEvent, Frame
 
+# The name health checks and reflection know the service by; clients need it as much as
+# the server does, so it lives with the wire conversions, not with the server.
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["ControllerService"].full_name
 MODES = {KINEMATIC: pb.CONTROL_MODE_KINEMATIC, PHYSICS: pb.CONTROL_MODE_PHYSICS}
 MODE_NAMES = {v: k for k, v in MODES.items()}
 ERROR_KINDS = {

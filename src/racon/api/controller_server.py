@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from racon.api.controller_service import SERVICE_NAME, ControllerService
+from racon.api.controller_convert import SERVICE_NAME
+from racon.api.controller_service import ControllerService
 from racon.api.v1 import controller_pb2_grpc
 from racon.database import registry
 from racon.database.clipdb import DatabaseError

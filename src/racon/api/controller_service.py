@@ -16,8 +16,6 @@ from racon.serving.controller import NoFreeSlot, ShuttingDown
 from racon.serving.goals import GoalError
 from racon.serving.hub import ControllerHub
 
-SERVICE_NAME = pb.DESCRIPTOR.services_by_name["ControllerService"].full_name
-
 
 class ControllerService(pb_grpc.ControllerServiceServicer):
     def __init__(self, hub: ControllerHub, retriever_description: str) -> None:

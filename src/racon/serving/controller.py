@@ -44,11 +44,9 @@ from racon.motion import quat
 from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
 from racon.rl.checkpoint import ENV_FIELDS, Policy, PolicyLoadError, load_policy
 from racon.serving.goals import Goal, GoalInput, GoalLimits, resolve
+from racon.serving.modes import KINEMATIC, PHYSICS
 from racon.serving.session import Frame, ReferenceView, Session
 from racon.sim.humanoid import layout
-
-KINEMATIC = "kinematic"
-PHYSICS = "physics"
 
 
 class NoFreeSlot(RuntimeError):
