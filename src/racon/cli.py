@@ -291,13 +291,18 @@ def evaluate_cmd(
             motion_encoder.load_encoder(encoder)
     except (OSError, ValueError) as exc:
         raise _fail(str(exc)) from exc
-    result = evaluate(
-        policy,
-        courses[course](episodes, seconds=seconds, seed=seed),
-        names,
-        seed=seed,
-        encoder_path=encoder,
-    )
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
+    ) as bar:
+        task = bar.add_task(f"{course}: simulated steps", total=round(seconds * 30))
+        result = evaluate(
+            policy,
+            courses[course](episodes, seconds=seconds, seed=seed),
+            names,
+            seed=seed,
+            encoder_path=encoder,
+            progress=lambda done, _: bar.update(task, completed=done),
+        )
     result.update(
         {
             "checkpoint": str(checkpoint),
@@ -388,7 +393,13 @@ def film_cmd(
     except (OSError, ValueError, DatabaseError) as exc:
         raise _fail(str(exc)) from exc
     course = database_switch(episodes, seconds=seconds, seed=seed, order=tuple(range(len(names))))
-    rec, _ = run_course(policy, course, names, seed)
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
+    ) as bar:
+        task = bar.add_task("simulated steps", total=course.speed.shape[0])
+        rec, _ = run_course(
+            policy, course, names, seed, lambda done, _: bar.update(task, completed=done)
+        )
     e = int(rec.lengths.argmax())
     steps = moments(course.database[:, e], rec.alive[:, e])
     labels = [f"{names[course.database[t, e]]}  {t / 30:.1f} s" for t in steps]

@@ -40,8 +40,11 @@ class Recording:
     lengths: np.ndarray  # (E,) steps survived
 
 
-def run_course(policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0):
-    """One episode per course column, all in parallel; the first episode of each slot counts."""
+def run_course(
+    policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0, progress=None
+):
+    """One episode per course column, all in parallel; the first episode of each slot counts.
+    ``progress(done, total)`` is called every second of simulated time."""
     steps, episodes = course.speed.shape
     env_cfg = dataclasses.replace(
         EnvConfig(**policy.env_settings),
@@ -92,6 +95,8 @@ def run_course(policy: Policy, course: Course, databases: tuple[str, ...], seed:
         rec.fell_at[ended & res.fell] = t
         rec.lengths[ended] = t + 1
         alive &= ~res.done
+        if progress is not None and (t + 1) % 30 == 0:
+            progress(t + 1, steps)
     env.close()
     return rec, dbs
 
@@ -197,8 +202,9 @@ def evaluate(
     databases: tuple[str, ...],
     seed: int = 0,
     encoder_path: Path | None = None,
+    progress=None,
 ) -> dict:
-    rec, dbs = run_course(policy, course, databases, seed)
+    rec, dbs = run_course(policy, course, databases, seed, progress)
     steps = course.speed.shape[0]
     fell = rec.fell_at >= 0
     result = {
