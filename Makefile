@@ -18,8 +18,8 @@ install: $(VENV)/.installed
 # The main job: the retriever and the controller as local processes on the embedded
 # default store (the committed databases), a character driven on the scripted demo course
 # (walk, turn, run, stop, zombie, cartwheel, walk), its summary printed, both stopped.
-# CHECKPOINT=path serves a trained policy (physics); without one the character plays the
-# retrieved references kinematically, and every frame says so.
+# It serves the shipped model (models/racon, physics); CHECKPOINT=path serves another
+# policy. Every frame says which policy, or `kinematic` where none is served.
 run: install
 	$(VENV)/bin/racon db list
 	$(VENV)/bin/racon up --drive demo $(if $(CHECKPOINT),--checkpoint $(CHECKPOINT))

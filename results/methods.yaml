@@ -6,6 +6,7 @@ methods:
     role: method
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
+    note: "iteration 1,920 of the first run; it does not meet the trained-model targets yet (docs/training.md)"
   - name: fixed_retriever
     label: RACon w/o learnable retriever
     role: ablation

@@ -60,7 +60,7 @@ TORCH_CPU = "pip install --index-url https://download.pytorch.org/whl/cpu torch=
 # The trained model the project ships (committed by whoever trains it), and a work-in-progress
 # run beside it that must stay out of the image.
 SHIPPED_MODEL = "models/racon/last.safetensors"
-UNSHIPPED_MODEL = "models/racon_e2e_v1/last.safetensors"
+UNSHIPPED_MODEL = "models/racon_experiment/last.safetensors"
 GATEWAY_HEALTH = "/healthz"  # GET: 200 once the gateway listens (src/racon/gateway/app.py)
 HTTP_URL = re.compile(r"http://([\w.-]+):(\d+|\$\{\w+\})(/[\w/]*)")
 

@@ -131,6 +131,10 @@ def table2(methods: list[Method], results: dict) -> list[str]:
     return rows
 
 
+def _degrees(value) -> str:
+    return "–" if value is None else f"{value:.0f}°"
+
+
 def segment_table(result: dict) -> list[str]:
     names = result["databases"]
     head = " | ".join(f"FID vs {n}" for n in names)
@@ -142,7 +146,7 @@ def segment_table(result: dict) -> list[str]:
         fids = " | ".join(fmt(s["fid"]["encoder"][n], 1) for n in names)
         rows.append(
             f"| {s['database']} {s['start_s']:.0f}–{s['end_s']:.0f} s | {s['alive_at_start']}"
-            f" | {s['falls']} | {fmt(s['tilt_max_deg_median'], 0)}° | {fids} |"
+            f" | {s['falls']} | {_degrees(s['tilt_max_deg_median'])} | {fids} |"
         )
     return rows
 
@@ -253,8 +257,7 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
             last = curve[-1]
             trained = f"{last['samples'] / 1e6:.1f} M samples, {last['wall_s'] / 3600:.2f} h"
         lines.append(f"| {m.label} | {m.role} | `{m.config}` | `{m.checkpoint}` | {trained} |")
-        if m.note:
-            lines.append(f"| | | {m.note} | | |")
+    lines += [""] + [f"- **{m.label}**: {m.note}" for m in methods if m.note]
     lines += [
         "",
         "## Table 1 analogue: methods on the speed-steps course",
