@@ -321,9 +321,10 @@ def evaluate_cmd(
 
 @app.command("encoder")
 def encoder_cmd(
-    out: Annotated[Path, typer.Option(help="where to write the weights")] = Path(
-        "models/motion_encoder/encoder.safetensors"
-    ),
+    out: Annotated[
+        Path | None,
+        typer.Option(help="where to write the weights (default: the committed encoder's file)"),
+    ] = None,
     database: Annotated[list[str] | None, typer.Option(help="real databases to learn from")] = None,
     epochs: Annotated[int, typer.Option(min=1)] = 30,
     seed: Annotated[int, typer.Option()] = 0,
@@ -331,7 +332,7 @@ def encoder_cmd(
     """Train the motion encoder that FID and MModality embed windows with (real data only)."""
     import torch
 
-    from racon.eval.encoder import save_encoder, train_encoder
+    from racon.eval.encoder import DEFAULT_PATH, save_encoder, train_encoder
 
     names = database or ["locomotion", "cartwheel", "zombie"]
     try:
@@ -346,6 +347,7 @@ def encoder_cmd(
         trained = train_encoder(
             dbs, epochs=epochs, seed=seed, progress=lambda done, _: bar.update(task, completed=done)
         )
+    out = out or DEFAULT_PATH
     save_encoder(trained, out)
     typer.echo(json.dumps({"out": str(out), "databases": names, **trained.info}, indent=1))
 

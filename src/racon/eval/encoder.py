@@ -24,6 +24,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from racon.database.clipdb import ClipDatabase
+from racon.database.registry import repo_root
 from racon.env.observations import DISC_STATE_DIM, discriminator_state
 from racon.eval.motion_stats import WINDOW_FRAMES, motion_windows
 from racon.rl.networks import Normalizer, mlp
@@ -31,7 +32,8 @@ from racon.rl.networks import Normalizer, mlp
 SUBSAMPLE = 2  # every second frame of a window: 15 frames of 53 features
 EMBED_DIM = 64
 FORMAT = "racon-motion-encoder/1"
-DEFAULT_PATH = Path("models/motion_encoder/encoder.safetensors")
+# The committed encoder, found from the checkout (like the databases), not the working folder.
+DEFAULT_PATH = (repo_root() or Path()) / "models/motion_encoder/encoder.safetensors"
 
 
 class EncoderError(ValueError):
