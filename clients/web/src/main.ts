@@ -25,6 +25,9 @@ const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as 
 const params = new URLSearchParams(window.location.search);
 const SEND_INTERVAL_MS = 50; // at most 20 goals a second
 const STICK_EPS = 0.02;
+// Input is read on its own clock, not per rendered frame: software WebGL on a loaded machine
+// can render at 1 fps, and the stick must still ramp and reach the server in real time.
+const INPUT_TICK_MS = 1000 / 60;
 const PUSH_MPS = 1.5;
 const HISTORY = 600; // frames kept for the debug handle (20 s)
 
@@ -88,6 +91,7 @@ class Viewer {
   private lastSentAt = 0;
   private stick: Stick = { x: 0, y: 0 };
   private lastRender = performance.now();
+  private lastInput = performance.now();
   private color = "";
 
   constructor(readonly spec: ModelSpec, readonly quality: "high" | "low") {
@@ -131,6 +135,7 @@ class Viewer {
     this.wireDom();
     window.addEventListener("resize", () => this.resize());
     this.resize();
+    window.setInterval(() => this.inputTick(performance.now()), INPUT_TICK_MS);
     requestAnimationFrame((t) => this.loop(t));
   }
 
@@ -314,13 +319,19 @@ class Viewer {
     return { x: W - w - 14, y: H - h - 14, w, h }; // top right; WebGL counts y from the bottom
   }
 
+  private inputTick(now: number): void {
+    // A throttled (background) tab may skip ticks; one long gap must not spin the camera.
+    const dt = Math.min(0.25, (now - this.lastInput) / 1000);
+    this.lastInput = now;
+    this.stick = this.input.poll(dt);
+    this.follow.azimuth -= this.input.cameraTurn * dt;
+    this.maybeSendStick(now);
+  }
+
   private loop(t: number): void {
     const dt = Math.min(0.1, (t - this.lastRender) / 1000);
     this.lastRender = t;
     this.renders.push(t);
-    this.stick = this.input.poll(dt);
-    this.follow.azimuth -= this.input.cameraTurn * dt;
-    this.maybeSendStick(t);
     const f = this.frame;
     const at = new THREE.Vector3(0, 0, 0.9);
     if (f) {
