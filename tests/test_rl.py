@@ -7,6 +7,7 @@ import csv
 import numpy as np
 import pytest
 import torch
+from safetensors import safe_open
 from typer.testing import CliRunner
 
 from racon.cli import app
@@ -69,12 +70,19 @@ def test_training_smoke_run_and_resume(tmp_path):
             "--resume",
             "--set",
             "iterations=3",
+            "--set",
+            "snapshot_every_s=1e-6",  # every iteration is past the next multiple
         ],
     )
     assert result.exit_code == 0, result.output
     assert "resumed" in result.output
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    # Only the resumed iteration ran with snapshots on; its copy is loadable weights.
+    snaps = sorted((run / "snapshots").iterdir())
+    assert [p.name for p in snaps] == ["it00003.safetensors"]
+    with safe_open(str(snaps[0]), framework="pt") as f:
+        assert f.metadata()["iteration"] == "3" and "ctrl.mean.0.weight" in f.keys()
 
 
 def test_bad_override_is_a_clear_error(tmp_path):
@@ -83,6 +91,18 @@ def test_bad_override_is_a_clear_error(tmp_path):
         ["train", "configs/train/smoke.yaml", "--set", "env.no_such=1", "--run-dir", str(tmp_path)],
     )
     assert result.exit_code == 2 and "no setting 'no_such'" in result.output
+    result = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "configs/train/smoke.yaml",
+            "--set",
+            "snapshot_every_s=0",
+            "--run-dir",
+            str(tmp_path),
+        ],
+    )
+    assert result.exit_code == 2 and "snapshot_every_s must be positive" in result.output
 
 
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]

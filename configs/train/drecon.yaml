@@ -14,6 +14,7 @@ env:
 horizon: 32
 iterations: 5000
 max_wall_s: 7080
+snapshot_every_s: 900
 gamma: 0.97
 policy_hidden: [512, 256]
 critic_hidden: [512, 256]

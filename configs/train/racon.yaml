@@ -12,6 +12,7 @@ env:
 horizon: 32
 iterations: 5000
 max_wall_s: 7080  # the issue's 2 h on 2 cores, less start-up and checkpoint writes
+snapshot_every_s: 900  # weights kept every 15 min of training: evaluations along the run
 gamma: 0.97
 policy_hidden: [512, 256]
 critic_hidden: [512, 256]

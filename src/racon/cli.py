@@ -208,6 +208,8 @@ def train(
     # A run started in the background ignores SIGINT; SIGTERM saves like Ctrl-C does.
     signal.signal(signal.SIGTERM, _interrupt)
     remaining = range(trainer.iteration, cfg.iterations)
+    every = cfg.snapshot_every_s
+    next_snapshot = (trainer.wall_s // every + 1) * every if every else None
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -231,6 +233,9 @@ def train(
                 bar.update(task, advance=1, info=info)
                 if trainer.iteration % cfg.checkpoint_every == 0:
                     trainer.save()
+                if next_snapshot is not None and trainer.wall_s >= next_snapshot:
+                    trainer.snapshot()
+                    next_snapshot = (trainer.wall_s // every + 1) * every
                 if cfg.max_wall_s is not None and trainer.wall_s >= cfg.max_wall_s:
                     console.print(f"training time budget of {cfg.max_wall_s:g} s reached")
                     break

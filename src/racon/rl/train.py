@@ -81,8 +81,24 @@ class TrainConfig:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     disc: DiscConfig = field(default_factory=DiscConfig)
     checkpoint_every: int = 20
+    # Weights-only copies kept every so many seconds of training time (snapshots/), so a run
+    # can be evaluated along the way and compared with others at equal budgets.
+    snapshot_every_s: float | None = None
     out_dir: str = "runs"
     torch_threads: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("max_wall_s", "snapshot_every_s"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            try:  # YAML reads 1e-6 (no dot) as a string
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a number of seconds, not {value!r}") from None
+            if not value > 0:
+                raise ValueError(f"{name} must be positive (or null), not {value}")
+            setattr(self, name, value)
 
 
 # --- configs ------------------------------------------------------------------------------
@@ -197,6 +213,22 @@ class Trainer:
         }
 
     def save(self, name: str = "last") -> Path:
+        path = self._write_weights(self.run_dir / f"{name}.safetensors")
+        opt = {
+            k: o.state_dict()
+            for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
+        }
+        torch.save(opt, self.run_dir / f"{name}.optim.pt")
+        (self.run_dir / "config.json").write_text(json.dumps(config_to_dict(self.cfg), indent=1))
+        return path
+
+    def snapshot(self) -> Path:
+        """Keep this iteration's weights (no optimiser state) under snapshots/."""
+        folder = self.run_dir / "snapshots"
+        folder.mkdir(exist_ok=True)
+        return self._write_weights(folder / f"it{self.iteration:05d}.safetensors")
+
+    def _write_weights(self, path: Path) -> Path:
         tensors = {
             f"{m}.{k}": v.detach().contiguous()
             for m, mod in self.modules().items()
@@ -209,16 +241,9 @@ class Trainer:
             "samples": str(self.samples),
             "wall_s": f"{self.wall_s:.1f}",
         }
-        path = self.run_dir / f"{name}.safetensors"
         tmp = path.with_suffix(".tmp")
         save_file(tensors, str(tmp), metadata=meta)
         tmp.replace(path)
-        opt = {
-            k: o.state_dict()
-            for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
-        }
-        torch.save(opt, self.run_dir / f"{name}.optim.pt")
-        (self.run_dir / "config.json").write_text(json.dumps(config_to_dict(self.cfg), indent=1))
         return path
 
     def load(self, path: Path) -> None:
