@@ -541,6 +541,7 @@ def test_ignore_files_are_read_as_docker_reads_them():
     assert not (root.path.parent / "Dockerfile.dockerignore").exists()  # the root file
     assert _dockerignored("clients/web/src/main.ts", root)  # `clients` covers what is below
     assert _dockerignored("src/racon/__pycache__/cli.cpython-311.pyc", root)
+    assert _dockerignored("models/racon/README.md", root)  # no model in the retriever's image
     # The controller's own file: everything out, then exceptions; the last match decides.
     ctl = Dockerfile(CONTROLLER_DOCKERFILE)
     assert not _dockerignored(SHIPPED_MODEL, ctl)
