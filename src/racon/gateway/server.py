@@ -9,8 +9,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
-import threading
 from dataclasses import dataclass
 
 import uvicorn
@@ -19,6 +17,7 @@ from racon.api.controller_client import ControllerClient
 from racon.gateway.app import GatewayContext, create_app
 from racon.gateway.recording import FrameRecorder, read_recording
 from racon.gateway.settings import GatewaySettings
+from racon.runtime.grpc_server import ThreadedProcess, serve_until_signal
 
 log = logging.getLogger(__name__)
 MAX_WS_MESSAGE_BYTES = 64 * 1024  # a goal is ~200 bytes
@@ -93,42 +92,11 @@ class GatewayServer:
                 self.ctx.recorder.close()
 
     async def serve_forever(self, started=None) -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await self.start()
-        if started is not None:
-            started(self)
-        try:
-            await stop.wait()
-        finally:
-            await self.stop()
+        await serve_until_signal(self, log, "stopping the gateway", started)
 
 
-class ThreadedGateway:
+class ThreadedGateway(ThreadedProcess[GatewayServer]):
     """A gateway on a private event loop in a background thread (tests)."""
 
     def __init__(self, settings: GatewaySettings):
-        self.loop = asyncio.new_event_loop()
-        self.server = GatewayServer(settings)
-        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-
-    def call(self, coro, timeout: float = 30.0):
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout=timeout)
-
-    def __enter__(self) -> GatewayServer:
-        self._thread.start()
-        try:
-            self.call(self.server.start(), timeout=60)
-        except BaseException:
-            self.__exit__()
-            raise
-        return self.server
-
-    def __exit__(self, *exc) -> None:
-        with contextlib.suppress(Exception):
-            self.call(self.server.stop(), timeout=30)
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._thread.join(timeout=10)
-        self.loop.close()
+        super().__init__(GatewayServer(settings))

@@ -74,14 +74,21 @@ class ServerProcess(Protocol):
     async def stop(self) -> None: ...
 
 
-async def serve_until_signal(process: ServerProcess, log: logging.Logger, stopping: str) -> None:
-    """Start ``process`` and run it until SIGINT or SIGTERM; then log ``stopping`` (on the
-    process's own logger) and stop it."""
+async def serve_until_signal(
+    process: ServerProcess,
+    log: logging.Logger,
+    stopping: str,
+    started: Callable[[ServerProcess], None] | None = None,
+) -> None:
+    """Start ``process`` (then call ``started`` with it) and run it until SIGINT or SIGTERM;
+    then log ``stopping`` (on the process's own logger) and stop it."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     await process.start()
+    if started is not None:
+        started(process)
     try:
         await stop.wait()
     finally:
