@@ -194,6 +194,34 @@ def test_goal_echo_concurrent_streams_and_kinematic_mode(server):
     run(main())
 
 
+def test_one_client_spreads_its_streams_over_several_controllers(server):
+    """A target naming two controllers: new streams alternate between them (round robin over
+    the replicas that report SERVING), as a viewer behind a scaled controller needs."""
+
+    async def main():
+        with ThreadedController(_settings()) as other:
+            both = f"{target(server)},{target(other)}"
+            async with ControllerClient(both) as client:
+                # The first call connects the channel to every replica; round robin then
+                # takes each replica once its health watch says SERVING.
+                await client.status()
+                await asyncio.sleep(1.0)
+                streams = [Stream(client, goal_request(database=DBS[0])) for _ in range(4)]
+                try:
+                    for s in streams:
+                        await s.frames(1)
+                    counts = []
+                    for proc in (server, other):
+                        async with ControllerClient(target(proc)) as one:
+                            counts.append((await one.status()).sessions)
+                    assert counts == [2, 2]
+                finally:
+                    for s in streams:
+                        s.close()
+
+    run(main())
+
+
 @pytest.mark.e2e
 def test_database_switch_shows_at_the_next_retrieval(server):
     async def main():

@@ -1,6 +1,6 @@
 """An asyncio client of racon.v1.ControllerService; every call carries a deadline.
 
-    async with ControllerClient("127.0.0.1:50052") as client:
+    async with ControllerClient("127.0.0.1:50052") as client:   # or "HOST1:P,HOST2:P"
         async for response in client.drive(requests):   # requests: an async iterator
             ...
 
@@ -20,7 +20,13 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from racon.api.controller_convert import SERVICE_NAME, goal_request
 from racon.api.v1 import controller_pb2 as pb
 from racon.api.v1 import controller_pb2_grpc as pb_grpc
-from racon.runtime.grpc_options import DEFAULT_DEADLINE_S, WATCH_DEADLINE_S, channel_options
+from racon.runtime.grpc_options import (
+    DEFAULT_DEADLINE_S,
+    WATCH_DEADLINE_S,
+    balanced_channel_options,
+    balanced_target,
+    channel_options,
+)
 
 __all__ = ["ControllerClient", "goal_request", "wait_healthy"]
 
@@ -35,7 +41,12 @@ class ControllerClient:
         self._stub: pb_grpc.ControllerServiceStub | None = None
 
     async def __aenter__(self) -> ControllerClient:
-        self._channel = grpc.aio.insecure_channel(self.target, options=channel_options())
+        # Several controllers behind one target (a list, or a name with several addresses):
+        # each new stream goes to the next one that reports SERVING, so a draining
+        # controller gets no new players. Streams are not retried: they hold a session.
+        self._channel = grpc.aio.insecure_channel(
+            balanced_target(self.target), options=balanced_channel_options(SERVICE_NAME)
+        )
         self._stub = pb_grpc.ControllerServiceStub(self._channel)
         return self
 
