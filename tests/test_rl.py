@@ -135,6 +135,8 @@ def test_every_method_config_trains_and_serves_with_the_same_code(tmp_path, meth
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     policy = load_policy(run / "last.safetensors")
+    assert policy.trained["iteration"] == 1 and policy.trained["samples"] == 8 * 4
+    assert policy.trained["wall_s"] > 0
     out = evaluate(policy, speed_steps(2, seconds=2.0), ("locomotion",))
     assert 0.0 <= out["trate"] <= 1.0 and out["mve_mps"] >= 0.0
     cfg = load_train_config(f"configs/train/{method}.yaml")

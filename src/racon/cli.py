@@ -312,6 +312,7 @@ def evaluate_cmd(
         {
             "checkpoint": str(checkpoint),
             "policy_version": policy.version,
+            "trained": policy.trained,
             "course": course,
             "databases": list(names),
             "seed": seed,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +65,8 @@ class Policy:
     path: str
     env_settings: dict
     generation: int = 0  # set by the holder when it starts serving
+    # How far training had got: iteration, samples, wall_s (from the metadata; empty if absent).
+    trained: dict = field(default_factory=dict)
 
     @torch.inference_mode()
     def retrieval_actions(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -130,4 +132,21 @@ def load_policy(
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
     version = f"{cfg.get('name', path.parent.name)}@{meta.get('iteration', '?')}:{digest}"
     settings = {k: env[k] for k in ENV_FIELDS if k in env}
-    return Policy(ctrl=ctrl, retr=retr, version=version, path=str(path), env_settings=settings)
+    return Policy(
+        ctrl=ctrl,
+        retr=retr,
+        version=version,
+        path=str(path),
+        env_settings=settings,
+        trained=_training_progress(meta),
+    )
+
+
+def _training_progress(meta: dict) -> dict:
+    out = {}
+    for key, kind in (("iteration", int), ("samples", int), ("wall_s", float)):
+        try:
+            out[key] = kind(meta[key])
+        except (KeyError, ValueError):
+            pass
+    return out
