@@ -29,8 +29,11 @@ def rows(folder: Path) -> list[dict]:
         if "samples" not in r.get("trained", {}):
             raise SystemExit(f"{path}: no 'trained' block (evaluated before racon eval wrote it)")
         seg = r["segments"][0]
+        # A database-switch course: how the characters fared in the second segment.
+        second = r["segments"][1] if len(r["segments"]) > 1 else None
         out.append(
             {
+                "second": second,
                 "samples_m": r["trained"]["samples"] / 1e6,
                 "hours": r["trained"]["wall_s"] / 3600,
                 "trate": r["trate"],
@@ -51,13 +54,21 @@ def main() -> None:
     data = rows(args.folder)
     if not data:
         raise SystemExit(f"no evaluation JSON in {args.folder}")
-    print("| samples (M) | hours | TRate | Len | MVE (m/s) | MVE reference | FID |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    switch = data[0]["second"] is not None
+    extra = " {0} falls | {0} peak tilt |".format(data[0]["second"]["database"]) if switch else ""
+    print("| samples (M) | hours | TRate | Len | MVE (m/s) | MVE reference | FID |" + extra)
+    print("| --- " * (9 if switch else 7) + "|")
     for d in data:
-        print(
+        row = (
             f"| {d['samples_m']:.1f} | {d['hours']:.2f} | {d['trate']:.0%} | {d['len']:.0%} "
             f"| {d['mve']:.2f} | {d['mve_ref']:.2f} | {d['fid']:.1f} |"
         )
+        if switch:
+            seg = d["second"]
+            tilt = seg["tilt_max_deg_median"]
+            row += f" {seg['falls']} of {seg['alive_at_start']} |"
+            row += f" {tilt:.0f}° |" if tilt is not None else " — |"
+        print(row)
     x = [d["samples_m"] for d in data]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     axes[0].plot(x, [d["trate"] for d in data], "o-", label="termination rate")
