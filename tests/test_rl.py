@@ -14,8 +14,37 @@ from racon.cli import app
 from racon.rl.checkpoint import load_policy
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Discriminator
-from racon.rl.ppo import gae
+from racon.rl.ppo import PPOConfig, gae, scheduled_lr
 from racon.rl.train import load_train_config
+
+
+def test_learning_rate_anneals_linearly_and_only_when_asked():
+    fixed = PPOConfig(lr=3e-4)
+    assert scheduled_lr(fixed, 0.0) == scheduled_lr(fixed, 0.7) == 3e-4
+    cfg = PPOConfig(lr=3e-4, lr_end=1e-4)
+    assert scheduled_lr(cfg, 0.0) == pytest.approx(3e-4)
+    assert scheduled_lr(cfg, 0.5) == pytest.approx(2e-4)
+    assert scheduled_lr(cfg, 1.0) == scheduled_lr(cfg, 3.0) == pytest.approx(1e-4)
+
+
+def test_run_progress_is_iterations_or_training_time_whichever_is_further(tmp_path):
+    from racon.rl.train import Trainer
+
+    cfg = load_train_config(
+        "configs/train/smoke.yaml",
+        ["iterations=10", "max_wall_s=100", "ppo.lr=3e-4", "ppo.lr_end=1e-4", "torch_threads=1"],
+    )
+    trainer = Trainer(cfg, tmp_path)
+    try:
+        trainer.iteration, trainer.wall_s = 2, 50.0  # time is further: half way
+        assert trainer.progress() == pytest.approx(0.5)
+        assert trainer.set_learning_rate() == pytest.approx(2e-4)
+        assert trainer.opt_ctrl.param_groups[0]["lr"] == pytest.approx(2e-4)
+        assert trainer.opt_retr.param_groups[0]["lr"] == pytest.approx(2e-4)
+        trainer.iteration, trainer.wall_s = 8, 10.0  # iterations are further
+        assert trainer.progress() == pytest.approx(0.8)
+    finally:
+        trainer.env.close()
 
 
 def test_gae_by_hand():
@@ -103,6 +132,13 @@ def test_bad_override_is_a_clear_error(tmp_path):
         ],
     )
     assert result.exit_code == 2 and "snapshot_every_s must be positive" in result.output
+    result = CliRunner().invoke(
+        app,
+        ["train", "configs/train/smoke.yaml", "--set", "ppo.lr=fast", "--run-dir", str(tmp_path)],
+    )
+    assert result.exit_code == 2 and "PPOConfig.lr must be a number" in result.output
+    # YAML 1.1 reads 3e-4 as a string; a number setting takes it as the number it is.
+    assert load_train_config(None, ["ppo.lr=3e-4", "snapshot_every_s=1e3"]).ppo.lr == 3e-4
 
 
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]

@@ -43,6 +43,16 @@ class PPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 1.0
     target_kl: float = 0.05  # stop the epochs early past this
+    # Anneal the policies' learning rate linearly from lr to lr_end over the run (None: fixed).
+    lr_end: float | None = None
+
+
+def scheduled_lr(cfg: PPOConfig, progress: float) -> float:
+    """The learning rate at ``progress`` (0 at the start of the run, 1 at its end)."""
+    if cfg.lr_end is None:
+        return cfg.lr
+    t = min(max(progress, 0.0), 1.0)
+    return cfg.lr + (cfg.lr_end - cfg.lr) * t
 
 
 def ppo_update(

@@ -28,7 +28,7 @@ from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import local_retriever
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
-from racon.rl.ppo import PPOConfig, gae, ppo_update
+from racon.rl.ppo import PPOConfig, gae, ppo_update, scheduled_lr
 from racon.rl.rollout import REF_TERMS, collect_rollout
 
 
@@ -90,15 +90,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for name in ("max_wall_s", "snapshot_every_s"):
             value = getattr(self, name)
-            if value is None:
-                continue
-            try:  # YAML reads 1e-6 (no dot) as a string
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name} must be a number of seconds, not {value!r}") from None
-            if not value > 0:
+            if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive (or null), not {value}")
-            setattr(self, name, value)
 
 
 # --- configs ------------------------------------------------------------------------------
@@ -114,10 +107,15 @@ _NESTED = {
 
 def _from_dict(cls, data: dict):
     kwargs = {}
-    names = {f.name for f in dataclasses.fields(cls)}
+    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
     for key, value in data.items():
-        if key not in names:
+        if key not in types:
             raise ValueError(f"{cls.__name__} has no setting '{key}'")
+        if isinstance(value, str) and "float" in types[key]:
+            try:  # YAML 1.1 reads 3e-4 (no dot) as a string
+                value = float(value)
+            except ValueError:
+                raise ValueError(f"{cls.__name__}.{key} must be a number, not {value!r}") from None
         if key in _NESTED and isinstance(value, dict):
             value = _from_dict(_NESTED[key], value)
         elif isinstance(value, list) and key in ("databases", "database_probs"):
@@ -267,6 +265,20 @@ class Trainer:
             self.opt_retr.load_state_dict(opt["retr"])
             self.opt_disc.load_state_dict(opt["disc"])
 
+    def progress(self) -> float:
+        """How far the run is, 0 to 1: by iterations, or by training time if that ends it first."""
+        done = self.iteration / max(self.cfg.iterations, 1)
+        if self.cfg.max_wall_s is not None:
+            done = max(done, self.wall_s / self.cfg.max_wall_s)
+        return min(done, 1.0)
+
+    def set_learning_rate(self) -> float:
+        lr = scheduled_lr(self.cfg.ppo, self.progress())
+        for opt in (self.opt_ctrl, self.opt_retr):
+            for group in opt.param_groups:
+                group["lr"] = lr
+        return lr
+
     # --- one iteration -----------------------------------------------------------------
 
     def collect(self) -> dict:
@@ -301,7 +313,7 @@ class Trainer:
             (self.retr_critic.norm, "obs_r"),
         ):
             mod.update(flat(roll[key]))
-        stats: dict[str, float] = {}
+        stats: dict[str, float] = {"ppo/lr": self.set_learning_rate()}
         parts = [
             (
                 "ctrl",
