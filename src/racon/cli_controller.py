@@ -544,12 +544,13 @@ def _bench_sim(
     slots: Annotated[int, typer.Option(help="characters")] = 256,
     rounds: Annotated[int, typer.Option(help="alternating rounds")] = 6,
     steps: Annotated[int, typer.Option(help="control steps per round")] = 60,
+    torch_threads: Annotated[int, typer.Option(min=1, help="policy inference threads")] = 1,
     out: Annotated[Path, typer.Option(help="JSON summary")] = RESULTS / "sim_throughput.json",
 ) -> None:
     """Simulation with policy inference as a ratio to raw MuJoCo stepping (same run)."""
     from racon.serving.bench import bench_sim, write
 
-    result = bench_sim(slots=slots, rounds=rounds, steps=steps)
+    result = bench_sim(slots=slots, rounds=rounds, steps=steps, torch_threads=torch_threads)
     write(result, out)
     typer.echo(json.dumps(result, indent=1))
 
