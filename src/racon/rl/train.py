@@ -237,7 +237,7 @@ class Trainer:
             "feature_layout": json.dumps(LOCOMOTION_V1.to_json()),
             "iteration": str(self.iteration),
             "samples": str(self.samples),
-            "wall_s": f"{self.wall_s:.1f}",
+            "wall_s": f"{self.wall_s:.3f}",
         }
         tmp = path.with_suffix(".tmp")
         save_file(tensors, str(tmp), metadata=meta)
