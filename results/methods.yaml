@@ -6,7 +6,8 @@ methods:
     role: method
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
-    note: "iteration 1,920 of the first run; it does not meet the trained-model targets yet (docs/training.md)"
+    note: "iteration 1,920 of the first run, trained with an earlier goal mix; it does not meet the trained-model targets yet (docs/training.md). At the one-budget comparison its row is a snapshot of racon_v3, the committed config trained from scratch"
+    curves: curves/racon_v3
   - name: fixed_retriever
     label: RACon w/o learnable retriever
     role: ablation

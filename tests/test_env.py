@@ -26,6 +26,27 @@ def test_prior_reward_is_eq5():
     )
 
 
+def test_heading_frame_and_tilt_match_the_quaternion_definitions():
+    # The written-out forms in the hot loop against their definitions: rotate by the
+    # inverse heading, and world up rotated by the conjugate of the pelvis rotation.
+    from racon.env import observations as obs
+    from racon.motion import quat
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(64, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    v = rng.normal(size=(64, 5, 3))
+    inverse = quat.from_yaw(-quat.yaw(q))[:, None]
+    np.testing.assert_allclose(obs.in_heading_frame(q, v), quat.rotate(inverse, v), atol=1e-12)
+    up = quat.rotate(quat.conjugate(q), np.broadcast_to([0.0, 0.0, 1.0], (64, 3)))
+    np.testing.assert_allclose(obs.local_up(q), up, atol=1e-12)
+    # A character turned by 90° sees a world +Y velocity straight ahead.
+    turned = quat.from_yaw(np.array([np.pi / 2]))
+    np.testing.assert_allclose(
+        obs.in_heading_frame(turned, np.array([[0.0, 1.0, 0.3]])), [[1.0, 0.0, 0.3]], atol=1e-12
+    )
+
+
 @pytest.fixture(scope="module")
 def env():
     dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}

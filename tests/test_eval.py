@@ -198,3 +198,39 @@ def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
     assert "| AMP | not measured |" in page
     assert "| Real motion (locomotion) | – | – | – | 0.70 | 0.10 | 5.00 |" in page
     assert (tmp_path / "docs" / "img" / "results_speed_response.png").stat().st_size > 1000
+    assert "one training budget" not in page  # one method measured: nothing to compare
+
+    # AMP measured after 6 M samples; RACon's final checkpoint trained longer, but one of its
+    # snapshots (in curves/racon) sits at the same budget.
+    (results / "eval" / "amp").mkdir()
+    final = {**result, "trained": {"samples": 12_000_000, "wall_s": 3600.0}}
+    (results / "eval" / "racon" / "speed_steps.json").write_text(json.dumps(final))
+    snap = {**result, "trate": 0.5, "trained": {"samples": 6_000_000, "wall_s": 1800.0}}
+    (results / "curves" / "racon").mkdir(parents=True)
+    (results / "curves" / "racon" / "it00700.json").write_text(json.dumps(snap))
+    amp = {**result, "trate": 0.7, "trained": {"samples": 6_000_000, "wall_s": 2000.0}}
+    (results / "eval" / "amp" / "speed_steps.json").write_text(json.dumps(amp))
+    page = build(results, out, tmp_path).read_text()
+    assert "6.00 M samples" in page
+    assert "| RACon | 6.00 | 0.50 | 0.55 | 50 % | 97 % | 3.21 |" in page
+    assert "| AMP | 6.00 | 0.56 | 0.55 | 70 % | 97 % | 3.21 |" in page
+    assert (tmp_path / "docs" / "img" / "results_eval_curves.png").stat().st_size > 1000
+
+
+def _trained(samples: int, trate: float) -> dict:
+    return {"trained": {"samples": samples, "wall_s": samples / 4000}, "trate": trate}
+
+
+def test_common_budget_is_the_least_that_every_method_reached():
+    from racon.eval.report import at_budget, common_budget
+
+    cands = {
+        "racon": [_trained(3_000_000, 1.0), _trained(6_000_000, 0.5), _trained(24_000_000, 0.3)],
+        "amp": [_trained(3_100_000, 0.9), _trained(5_950_000, 0.7)],
+    }
+    assert common_budget(cands) == 5_950_000
+    assert common_budget({"racon": cands["racon"]}) is None  # nothing to compare with
+    # A snapshot a little past the budget still counts; one far past it does not.
+    assert at_budget(cands["racon"], 5_950_000)["trate"] == 0.5
+    assert at_budget(cands["racon"], 5_000_000)["trate"] == 1.0
+    assert at_budget(cands["amp"], 2_000_000) is None

@@ -339,3 +339,14 @@ def test_the_store_follower_adds_new_names_once_and_leaves_served_ones(
     finally:
         store.close()
         ctl.close_all()
+
+
+def test_the_step_lead_follows_recent_steps_and_keeps_half_a_period():
+    from racon.serving.hub import step_lead
+
+    period = 1 / 30
+    assert step_lead([], period) == 0.0  # nothing measured yet: start on schedule
+    steps = [0.010] * 9 + [0.030]  # one slow step in ten does not set the lead
+    assert step_lead(steps, period) == pytest.approx(0.010)
+    assert step_lead([0.012] * 5 + [0.015] * 5, period) == pytest.approx(0.015)
+    assert step_lead([0.050] * 10, period) == pytest.approx(period / 2)

@@ -559,13 +559,19 @@ def _bench_serve(
     streams: Annotated[int, typer.Option(help="concurrent Drive streams")] = 100,
     seconds: Annotated[float, typer.Option(help="measured seconds")] = 20.0,
     checkpoint: Annotated[Path | None, typer.Option(help="serve in physics mode with it")] = None,
+    step_lead: Annotated[
+        bool, typer.Option(help="the controller starts steps early (its STEP_LEAD setting)")
+    ] = True,
     out: Annotated[Path, typer.Option(help="JSON summary")] = RESULTS / "serve.json",
 ) -> None:
     """N streams at 30 Hz: on-time share next to a bare 30 Hz loop; goal-to-frame latency."""
     from racon.serving.bench import bench_serve, write
 
     result = bench_serve(
-        streams=streams, seconds=seconds, checkpoint=str(checkpoint) if checkpoint else None
+        streams=streams,
+        seconds=seconds,
+        checkpoint=str(checkpoint) if checkpoint else None,
+        step_lead=step_lead,
     )
     write(result, out)
     typer.echo(json.dumps(result, indent=1))

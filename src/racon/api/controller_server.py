@@ -117,7 +117,9 @@ class ControllerProcess:
             seed=s.seed,
         )
         self.controller = await asyncio.to_thread(Controller, databases, self._retriever, config)
-        self.hub = ControllerHub(self.controller, self.metrics, s.first_goal_timeout_s)
+        self.hub = ControllerHub(
+            self.controller, self.metrics, s.first_goal_timeout_s, step_lead=s.step_lead
+        )
         if s.checkpoint is not None:
             if s.checkpoint.exists():
                 with contextlib.suppress(Exception):  # logged; kinematic until one loads

@@ -11,24 +11,24 @@ import numpy as np
 from racon.motion import quat
 from racon.sim.humanoid import END_EFFECTORS, ROOT_QPOS, layout
 
-UP = np.array([0.0, 0.0, 1.0])
-
-
-def heading_inverse(root_quat: np.ndarray) -> np.ndarray:
-    """(N, 4) rotation that undoes each character's heading."""
-    return quat.from_yaw(-quat.yaw(root_quat))
-
 
 def local_up(root_quat: np.ndarray) -> np.ndarray:
     """(N, 3) world up seen from the pelvis: its tilt, independent of heading."""
-    return quat.rotate(quat.conjugate(root_quat), np.broadcast_to(UP, (*root_quat.shape[:-1], 3)))
+    # The third row of the rotation matrix of wxyz ``root_quat``, written out: the same as
+    # rotating +Z by the conjugate quaternion, at a fraction of the cost in the hot loop.
+    w, x, y, z = (root_quat[..., i] for i in range(4))
+    return np.stack(
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)], axis=-1
+    )
 
 
 def in_heading_frame(root_quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """World vectors (N, ..., 3) rotated into the heading frame of each character."""
-    inv = heading_inverse(root_quat)
-    extra = vectors.ndim - 2
-    return quat.rotate(inv.reshape(inv.shape[0], *([1] * extra), 4), vectors)
+    # Undoing the heading is a turn about +Z: only x and y change, by a 2D rotation.
+    heading = quat.yaw(root_quat).reshape(-1, *([1] * (vectors.ndim - 2)))
+    c, s = np.cos(heading), np.sin(heading)
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.stack([c * x + s * y, c * y - s * x, vectors[..., 2]], axis=-1)
 
 
 def character(qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray) -> np.ndarray:

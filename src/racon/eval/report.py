@@ -7,8 +7,14 @@ Layout of the results folder (``results/``):
     eval/<method>/database_switch.json  locomotion -> cartwheel -> locomotion (Fig. 1)
     eval/<method>/plugin_zombie.json  locomotion -> zombie, a database never trained on (Fig. 5)
 
+    curves/<run>/itNNNNN.json         ``racon eval`` of a run's snapshots (speed-steps course)
+
 Training curves come from the ``metrics.csv`` beside each method's checkpoint. A method
 without a result file is listed as not measured: the report never fills a gap.
+
+Methods trained for different lengths are also compared at one budget: the most training
+samples that every method has a speed-steps evaluation for, from its final checkpoint or
+one of its snapshots (a method's ``curves`` folder, ``curves/<name>`` unless it names one).
 """
 
 from __future__ import annotations
@@ -32,6 +38,11 @@ class Method:
     config: str
     checkpoint: str
     note: str = ""
+    curves: str = ""  # snapshot evaluations, relative to the results folder
+
+    @property
+    def curves_dir(self) -> str:
+        return self.curves or f"curves/{self.name}"
 
 
 def load_methods(results: Path) -> list[Method]:
@@ -63,6 +74,56 @@ def load_curve(checkpoint: str, root: Path) -> list[dict[str, float]] | None:
             {k: float(v) for k, v in row.items() if v not in ("", "nan", None)}
             for row in csv.DictReader(f)
         ]
+
+
+def load_budget_candidates(results: Path, methods: list[Method], final: dict) -> dict:
+    """{method: [speed-steps results that say how far they were trained]}: snapshots + final."""
+    out: dict[str, list[dict]] = {}
+    for m in methods:
+        found = sorted((results / m.curves_dir).glob("*.json"))
+        cands = [json.loads(p.read_text()) for p in found]
+        if "speed_steps" in final.get(m.name, {}):
+            cands.append(final[m.name]["speed_steps"])
+        cands = [c for c in cands if "samples" in c.get("trained", {})]
+        if cands:
+            out[m.name] = cands
+    return out
+
+
+# --- equal budget (pure) -------------------------------------------------------------------
+
+
+def common_budget(candidates: dict[str, list[dict]]) -> int | None:
+    """The most samples every method reached: the smallest of the methods' largest."""
+    if len(candidates) < 2:
+        return None
+    return min(max(c["trained"]["samples"] for c in cs) for cs in candidates.values())
+
+
+def at_budget(cands: list[dict], budget: int, slack: float = 0.02) -> dict | None:
+    """The evaluation trained longest within the budget (a snapshot can land a little past
+    it: iterations are whole, and snapshots fall on training time, not on samples)."""
+    within = [c for c in cands if c["trained"]["samples"] <= budget * (1 + slack)]
+    return max(within, key=lambda c: c["trained"]["samples"], default=None)
+
+
+def budget_table(methods: list[Method], candidates: dict, budget: int) -> list[str]:
+    rows = [
+        "| Method | Samples (M) | Training (h) | MVE (m/s) ↓ | TRate ↓ | Len ↑ | FID ↓ |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for m in methods:
+        r = at_budget(candidates.get(m.name, []), budget)
+        if r is None:
+            rows.append(f"| {m.label} | not measured | | | | | |")
+            continue
+        t = r["trained"]
+        rows.append(
+            f"| {m.label} | {t['samples'] / 1e6:.2f} | {t['wall_s'] / 3600:.2f}"
+            f" | {fmt(r['mve_mps'])} | {fmt(r['trate'], percent=True)}"
+            f" | {fmt(r['len'], percent=True)} | {fmt(_fid(r, 'encoder'))} |"
+        )
+    return rows
 
 
 # --- formatting (pure) -------------------------------------------------------------------
@@ -163,12 +224,24 @@ def eval_command(m: Method, course: str) -> str:
 # --- plots -------------------------------------------------------------------------------
 
 
-def plot_speed_response(methods: list[Method], results: dict, out: Path) -> bool:
+def _pyplot():
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")  # files only: no display on servers and CI
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(fig, out: Path) -> None:
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    _pyplot().close(fig)
+
+
+def plot_speed_response(methods: list[Method], results: dict, out: Path) -> bool:
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     drawn = False
     for m in methods:
@@ -187,28 +260,50 @@ def plot_speed_response(methods: list[Method], results: dict, out: Path) -> bool
     ax.set_ylabel("speed error (m/s)")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _save(fig, out)
+    return True
+
+
+def _panels_by_samples(keys: list[tuple[str, str]], draw, out: Path) -> None:
+    """One panel per (key, title), against training samples; ``draw(ax, key)`` adds lines."""
+    fig, axes = _pyplot().subplots(1, len(keys), figsize=(14, 4))
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        draw(ax, key)
+        ax.set_title(title)
+        ax.set_xlabel("samples (millions)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    _save(fig, out)
+
+
+def plot_eval_curves(methods: list[Method], candidates: dict, out: Path) -> bool:
+    series = [
+        (m.label, sorted(candidates[m.name], key=lambda c: c["trained"]["samples"]))
+        for m in methods
+        if candidates.get(m.name)
+    ]
+    if not series:
+        return False
+
+    def draw(ax, key: str) -> None:
+        for label, cs in series:
+            xs = [c["trained"]["samples"] / 1e6 for c in cs]
+            ax.plot(xs, [c[key] for c in cs], marker="o", label=label)
+
+    keys = [
+        ("trate", "termination rate"),
+        ("len", "episode length (share)"),
+        ("mve_mps", "MVE (m/s)"),
+    ]
+    _panels_by_samples(keys, draw, out)
     return True
 
 
 def plot_training_curves(curves: dict[str, tuple[str, list[dict]]], out: Path) -> bool:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not curves:
         return False
-    keys = [
-        ("episode/length_s", "episode length (s)"),
-        ("reward/goal", "goal reward"),
-        ("disc_accuracy", "discriminator accuracy"),
-    ]
-    fig, axes = plt.subplots(1, len(keys), figsize=(14, 4))
-    for ax, (key, title) in zip(axes, keys, strict=True):
+
+    def draw(ax, key: str) -> None:
         for label, rows in curves.values():
             pts = [(r["samples"] / 1e6, r[key]) for r in rows if key in r]
             if pts:
@@ -220,15 +315,37 @@ def plot_training_curves(curves: dict[str, tuple[str, list[dict]]], out: Path) -
                     for i in range(len(ys))
                 ]
                 ax.plot(xs, smooth, label=label)
-        ax.set_title(title)
-        ax.set_xlabel("samples (millions)")
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+
+    keys = [
+        ("episode/length_s", "episode length (s)"),
+        ("reward/goal", "goal reward"),
+        ("disc_accuracy", "discriminator accuracy"),
+    ]
+    _panels_by_samples(keys, draw, out)
     return True
+
+
+def budget_section(methods: list[Method], results_dir: Path, results: dict, img: Path) -> list[str]:
+    """Every method at the most training that all of them were evaluated at (or nothing)."""
+    candidates = load_budget_candidates(results_dir, methods, results)
+    budget = common_budget(candidates)
+    if budget is None:
+        return []
+    lines = [
+        "## Every method at one training budget",
+        "",
+        "The speed-steps course again, each method at the most training that all of them",
+        f"have an evaluation for: {budget / 1e6:.2f} M samples (the final checkpoint, or the",
+        "snapshot trained longest within the budget). Training hours differ with the",
+        "machine's speed that day and with what ran beside the training.",
+        "",
+        *budget_table(methods, candidates, budget),
+        "",
+    ]
+    if plot_eval_curves(methods, candidates, img / "results_eval_curves.png"):
+        lines += ["Every evaluation along the runs (snapshots and final checkpoints):", ""]
+        lines += ["![evaluations along training](img/results_eval_curves.png)", ""]
+    return lines
 
 
 # --- the document ------------------------------------------------------------------------
@@ -276,6 +393,7 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
         *table2(methods, results),
         "",
     ]
+    lines += budget_section(methods, results_dir, results, img)
     if plot_speed_response(methods, results, img / "results_speed_response.png"):
         lines += [
             "## Fig. 6 analogue: response to speed steps",

@@ -310,6 +310,7 @@ def bench_serve(
     databases: tuple[str, ...] = ("locomotion", "cartwheel", "zombie"),
     checkpoint: str | None = None,
     goal_every_s: float = 1.0,
+    step_lead: bool = True,
 ) -> dict:
     port, metrics_port = free_port(), free_port()
     env = {
@@ -319,6 +320,7 @@ def bench_serve(
         "RACON_CONTROLLER_SLOTS": str(streams),
         "RACON_CONTROLLER_DATABASES": ",".join(databases),
         "RACON_CONTROLLER_LOG_LEVEL": "WARNING",
+        "RACON_CONTROLLER_STEP_LEAD": str(step_lead).lower(),
     }
     if checkpoint:
         env["RACON_CONTROLLER_CHECKPOINT"] = str(checkpoint)
@@ -377,6 +379,7 @@ def bench_serve(
         "seconds_measured": seconds,
         "warmup_s": warmup_s,
         "mode": "physics" if checkpoint else "kinematic",
+        "step_lead": step_lead,
         "databases": list(databases),
         "client": {
             "frames_received": received,

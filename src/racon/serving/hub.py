@@ -3,8 +3,11 @@
 :class:`ControllerHub` runs the clock: at each scheduled time it runs one
 :meth:`Controller.tick` on a dedicated worker thread (MuJoCo and torch release the GIL, so
 the loop keeps serving streams meanwhile) and publishes the frames into the sessions.
-The schedule is fixed (``t0 + k / 30``); a step that starts late is measured, and when the
-clock falls more than a period behind the missed steps are skipped, not bunched.
+The schedule is fixed (``t0 + k / 30``): frame k is due at its scheduled time, so its step
+starts a little before it, by about what recent steps took (:func:`step_lead`), and the
+frame is ready when due rather than one step time late. A step that starts late is
+measured, and when the clock falls more than a period behind the missed steps are skipped,
+not bunched.
 
 :meth:`ControllerHub.drive` is a stream: an async generator around one
 :class:`~racon.serving.session.Session`. It opens the session with the first goal, applies
@@ -18,7 +21,8 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import AsyncIterator
+from collections import deque
+from collections.abc import AsyncIterator, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -32,14 +36,25 @@ from racon.serving.session import ErrorEvent, Frame, Session
 log = logging.getLogger(__name__)
 
 
+def step_lead(recent_step_s: Iterable[float], period_s: float) -> float:
+    """How long before its schedule the next step should start: the 90th percentile of the
+    recent step times, at most half a period (a slow step must not eat the next period)."""
+    steps = sorted(recent_step_s)
+    if not steps:
+        return 0.0
+    return min(steps[int(0.9 * (len(steps) - 1))], 0.5 * period_s)
+
+
 class ControllerHub:
     def __init__(
         self,
         controller: Controller,
         metrics: ControllerMetrics | None = None,
         first_goal_timeout_s: float = 10.0,
+        step_lead: bool = True,
     ) -> None:
         self.controller = controller
+        self.step_lead = step_lead
         self.metrics = metrics or ControllerMetrics()
         self.first_goal_timeout_s = first_goal_timeout_s
         self.period_s = 1.0 / controller.control_hz
@@ -51,6 +66,7 @@ class ControllerHub:
         self._feed_task: asyncio.Task | None = None
         self._feed_error = ""  # logged once until the registry answers again
         self.last_result = None
+        self._recent_step_s: deque[float] = deque(maxlen=60)  # the last 2 s of steps
 
     # --- the clock -----------------------------------------------------------------------
 
@@ -80,10 +96,11 @@ class ControllerHub:
         unix_offset = time.time() - time.monotonic()
         due = time.monotonic()
         while not self._stopped:
-            delay = due - time.monotonic()
+            start = due - step_lead(self._recent_step_s, period) if self.step_lead else due
+            delay = start - time.monotonic()
             if delay > 0:
                 await asyncio.sleep(delay)
-            m.tick_lateness_seconds.observe(max(0.0, time.monotonic() - due))
+            m.tick_lateness_seconds.observe(max(0.0, time.monotonic() - start))
             try:
                 result = await loop.run_in_executor(
                     self._executor, self.controller.tick, due, due + unix_offset
@@ -91,6 +108,7 @@ class ControllerHub:
             except Exception:
                 log.exception("control step failed")
             else:
+                self._recent_step_s.append(result.step_s)
                 self._publish(result)
             due += period
             behind = time.monotonic() - due

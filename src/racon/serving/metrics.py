@@ -21,7 +21,7 @@ class ControllerMetrics:
         )
         self.tick_lateness_seconds = Histogram(
             "racon_controller_tick_lateness_seconds",
-            "How late a control step started after its 30 Hz schedule (clock jitter)",
+            "How late a control step started after its planned start (schedule less lead)",
             buckets=_TIME_BUCKETS,
             registry=r,
         )
