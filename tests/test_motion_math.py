@@ -94,3 +94,17 @@ def test_keys_of_a_synthetic_left_turn():
     assert key[sl["heading_change"]][0] == pytest.approx(0.5 * t[-1], abs=1e-4)
     assert key[sl["clip_avg_vel"]][1] > 0  # the path bends to the left
     np.testing.assert_allclose(key[sl["root_up"]], [0, 0, 1], atol=1e-6)
+
+
+def test_rotate_z_is_the_rotation_by_the_yaw_quaternion():
+    from racon.motion import quat
+
+    rng = np.random.default_rng(1)
+    angle = rng.uniform(-np.pi, np.pi, size=(6, 1))
+    v = rng.normal(size=(6, 4, 3))
+    np.testing.assert_allclose(
+        quat.rotate_z(angle, v), quat.rotate(quat.from_yaw(angle), v), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        quat.rotate_z(np.pi / 2, np.array([1.0, 0.0, 2.0])), [0, 1, 2], atol=1e-12
+    )

@@ -24,11 +24,8 @@ def local_up(root_quat: np.ndarray) -> np.ndarray:
 
 def in_heading_frame(root_quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """World vectors (N, ..., 3) rotated into the heading frame of each character."""
-    # Undoing the heading is a turn about +Z: only x and y change, by a 2D rotation.
     heading = quat.yaw(root_quat).reshape(-1, *([1] * (vectors.ndim - 2)))
-    c, s = np.cos(heading), np.sin(heading)
-    x, y = vectors[..., 0], vectors[..., 1]
-    return np.stack([c * x + s * y, c * y - s * x, vectors[..., 2]], axis=-1)
+    return quat.rotate_z(-heading, vectors)
 
 
 def character(qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray) -> np.ndarray:

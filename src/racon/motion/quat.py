@@ -54,6 +54,15 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + _cross(u, t)
 
 
+def rotate_z(angle: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` (..., 3) about +Z by ``angle`` (broadcast against ``v[..., 0]``):
+    the same as :func:`rotate` by ``from_yaw(angle)``, as a 2D turn of x and y (the hot loop
+    does many of these: headings and stitches)."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = v[..., 0], v[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(v[..., 2], x.shape)], axis=-1)
+
+
 def yaw(q: np.ndarray) -> np.ndarray:
     """Heading angle about +Z of the body's +X axis, for wxyz quaternions (...,4)."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]

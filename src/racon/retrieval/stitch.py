@@ -36,13 +36,12 @@ class Alignment:
         """Move world points (..., *, 3); ``frames_axis`` extra axes sit between the batch
         and the coordinate (1 for (..., F, 3), 2 for body positions (..., F, B, 3))."""
         idx = (..., *([None] * frames_axis), slice(None))
-        r, s, t = self.rotation[idx], self.source[idx], self.target[idx]
-        return quat.rotate(r, p - s) + t
+        s, t = self.source[idx], self.target[idx]
+        return self.directions(p - s, frames_axis) + t
 
     def directions(self, v: np.ndarray, frames_axis: int = 1) -> np.ndarray:
         """Rotate world vectors (velocities, axes) without translating them."""
-        r = self.rotation[(..., *([None] * frames_axis), slice(None))]
-        return quat.rotate(r, v)
+        return quat.rotate_z(self.delta_yaw[(..., *([None] * frames_axis))], v)
 
     def orientations(self, q: np.ndarray, frames_axis: int = 1) -> np.ndarray:
         """Rotate world orientations (..., *, 4) wxyz: ``R ⊗ q``."""

@@ -87,13 +87,16 @@ class BatchSim:
 
     def update_kinematics(self, idx: np.ndarray | None = None) -> None:
         """Body poses of characters ``idx`` (all by default) from their qpos."""
-        data = self._fk
-        rows = range(self.num) if idx is None else np.atleast_1d(idx)
-        for i in rows:
-            data.qpos[:] = self.state[i, 1 : 1 + self.nq]
-            mujoco.mj_kinematics(self.model, data)
-            self.body_pos[i] = data.xpos[1:]
-            self.body_quat[i] = data.xquat[1:]
+        model, data, kinematics = self.model, self._fk, mujoco.mj_kinematics
+        # One Python round trip per character: the views are bound once, not per character
+        # (each attribute read of MjData builds a new array; a quarter of this loop's time).
+        qpos, xpos, xquat = data.qpos, data.xpos[1:], data.xquat[1:]
+        states, body_pos, body_quat = self.qpos, self.body_pos, self.body_quat
+        for i in range(self.num) if idx is None else np.atleast_1d(idx):
+            qpos[:] = states[i]
+            kinematics(model, data)
+            body_pos[i] = xpos
+            body_quat[i] = xquat
 
     def close(self) -> None:
         self._runner.close()
