@@ -6,8 +6,9 @@ methods:
     role: method
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
-    note: "iteration 1,920 of the first run, trained with an earlier goal mix; it does not meet the trained-model targets yet (docs/training.md). At the one-budget comparison its row is a snapshot of racon_v3, the committed config trained from scratch"
+    note: "iteration 1,920 of the first run, trained with an earlier goal mix; it does not meet the trained-model targets yet (docs/training.md). The one-budget comparison and Fig. 7 use racon_v3 instead, the committed config trained from scratch (its snapshots and curve)"
     curves: curves/racon_v3
+    training_curve: benchmarks/results/training_racon_v3_metrics.csv
   - name: fixed_retriever
     label: RACon w/o learnable retriever
     role: ablation

@@ -39,6 +39,9 @@ class Method:
     checkpoint: str
     note: str = ""
     curves: str = ""  # snapshot evaluations, relative to the results folder
+    # Fig. 7's training curve (metrics.csv of a run, from the repository root) when it is not
+    # the checkpoint's own: a later run of the same config, to set beside the ablation's.
+    training_curve: str = ""
 
     @property
     def curves_dir(self) -> str:
@@ -65,8 +68,7 @@ def load_results(results: Path, methods: list[Method]) -> dict[str, dict[str, di
     return out
 
 
-def load_curve(checkpoint: str, root: Path) -> list[dict[str, float]] | None:
-    path = (root / checkpoint).parent / "metrics.csv"
+def load_curve(path: Path) -> list[dict[str, float]] | None:
     if not path.is_file():
         return None
     with path.open() as f:
@@ -368,7 +370,7 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
         "| --- | --- | --- | --- | --- |",
     ]
     for m in methods:
-        curve = load_curve(m.checkpoint, root)
+        curve = load_curve((root / m.checkpoint).parent / "metrics.csv")
         trained = "not trained yet"
         if curve:
             last = curve[-1]
@@ -401,17 +403,21 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
             "![speed error after a step](img/results_speed_response.png)",
             "",
         ]
-    curves = {}
+    curves, sources = {}, []
     for m in methods:
         if m.name in ("racon", "plain_disc"):
-            rows = load_curve(m.checkpoint, root)
+            csv_path = m.training_curve or str(Path(m.checkpoint).parent / "metrics.csv")
+            rows = load_curve(root / csv_path)
             if rows:
                 curves[m.name] = (m.label, rows)
+                sources.append(f"{m.label}: `{csv_path}`")
     if plot_training_curves(curves, img / "results_training_curves.png"):
         lines += [
             "## Fig. 7 analogue: training with and without the retrieval-augmented discriminator",
             "",
             "![training curves](img/results_training_curves.png)",
+            "",
+            "Moving means over 20 iterations, from " + "; ".join(sources) + ".",
             "",
         ]
         if "plain_disc" not in curves:
