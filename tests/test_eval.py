@@ -201,7 +201,7 @@ def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
     assert "one training budget" not in page  # one method measured: nothing to compare
 
     # AMP measured after 6 M samples; RACon's final checkpoint trained longer, but one of its
-    # snapshots (in curves/racon) sits at the same budget.
+    # snapshots (in curves/racon, the same run) sits at the same budget.
     (results / "eval" / "amp").mkdir()
     final = {**result, "trained": {"samples": 12_000_000, "wall_s": 3600.0}}
     (results / "eval" / "racon" / "speed_steps.json").write_text(json.dumps(final))
@@ -234,3 +234,21 @@ def test_common_budget_is_the_least_that_every_method_reached():
     assert at_budget(cands["racon"], 5_950_000)["trate"] == 0.5
     assert at_budget(cands["racon"], 5_000_000)["trate"] == 1.0
     assert at_budget(cands["amp"], 2_000_000) is None
+
+
+def test_a_method_naming_another_runs_curves_leaves_its_own_final_checkpoint_out(tmp_path):
+    import json
+
+    from racon.eval.report import Method, load_budget_candidates
+
+    (tmp_path / "curves" / "racon_v3").mkdir(parents=True)
+    (tmp_path / "curves" / "racon_v3" / "it00725.json").write_text(
+        json.dumps(_trained(5_939_200, 0.54))
+    )
+    final = {"racon": {"speed_steps": _trained(15_700_000, 0.26)}}
+    own = Method("racon", "RACon", "method", "c.yaml", "models/racon/last.safetensors")
+    other = Method(**{**own.__dict__, "curves": "curves/racon_v3"})
+    # Its own folder is empty: the final checkpoint is the one evaluation of its run.
+    assert [c["trate"] for c in load_budget_candidates(tmp_path, [own], final)["racon"]] == [0.26]
+    # Another run's snapshots are not mixed with a final checkpoint trained elsewhere.
+    assert [c["trate"] for c in load_budget_candidates(tmp_path, [other], final)["racon"]] == [0.54]

@@ -14,7 +14,8 @@ without a result file is listed as not measured: the report never fills a gap.
 
 Methods trained for different lengths are also compared at one budget: the most training
 samples that every method has a speed-steps evaluation for, from its final checkpoint or
-one of its snapshots (a method's ``curves`` folder, ``curves/<name>`` unless it names one).
+one of its snapshots (``curves/<name>``); a method whose final checkpoint came from another
+run names the folder of the run to use instead (``curves`` in methods.yaml).
 """
 
 from __future__ import annotations
@@ -79,12 +80,14 @@ def load_curve(path: Path) -> list[dict[str, float]] | None:
 
 
 def load_budget_candidates(results: Path, methods: list[Method], final: dict) -> dict:
-    """{method: [speed-steps results that say how far they were trained]}: snapshots + final."""
+    """{method: [speed-steps results that say how far they were trained]}: the snapshots of
+    ``curves/<name>`` and the final checkpoint, from one run; or, for a method that names its
+    ``curves`` folder (another run of its config), that run's evaluations only."""
     out: dict[str, list[dict]] = {}
     for m in methods:
         found = sorted((results / m.curves_dir).glob("*.json"))
         cands = [json.loads(p.read_text()) for p in found]
-        if "speed_steps" in final.get(m.name, {}):
+        if not m.curves and "speed_steps" in final.get(m.name, {}):
             cands.append(final[m.name]["speed_steps"])
         cands = [c for c in cands if "samples" in c.get("trained", {})]
         if cands:
