@@ -80,6 +80,18 @@ def test_discriminator_learns_to_tell_apart():
 
 
 @pytest.mark.slow
+def test_the_retrieval_policy_can_have_its_own_size(tmp_path):
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    args += ["--set", "iterations=1", "--set", "retrieval_hidden=[8]"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    policy = load_policy(tmp_path / "last.safetensors")
+    widths = [m.out_features for m in policy.retr.modules() if isinstance(m, torch.nn.Linear)]
+    assert widths[0] == 8  # the retriever's trunk as asked
+    ctrl = [m.out_features for m in policy.ctrl.modules() if isinstance(m, torch.nn.Linear)]
+    assert ctrl[:2] == [32, 32]  # the controller keeps policy_hidden
+
+
 def test_training_smoke_run_and_resume(tmp_path):
     runner = CliRunner()
     run = tmp_path / "run"

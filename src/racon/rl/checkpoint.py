@@ -118,7 +118,8 @@ def load_policy(
         log_std = float(cfg["init_log_std"])
         env = cfg.get("env", {})
         ctrl = GaussianPolicy(control_dim, num_actuators, hidden, log_std)
-        retr = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, hidden, log_std + 0.5)
+        retr_hidden = [int(h) for h in cfg.get("retrieval_hidden") or hidden]
+        retr = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, retr_hidden, log_std + 0.5)
         ctrl.load_state_dict(_module_state(tensors, "ctrl"), strict=True)
         retr.load_state_dict(_module_state(tensors, "retr"), strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:

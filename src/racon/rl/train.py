@@ -76,6 +76,10 @@ class TrainConfig:
     lam: float = 0.95
     policy_hidden: list = field(default_factory=lambda: [512, 256])
     critic_hidden: list = field(default_factory=lambda: [512, 256])
+    # The retrieval policy's and its critic's sizes (null: policy_hidden and critic_hidden):
+    # its PPO update runs on every sample like the controller's, so its size sets a share of
+    # the iteration's time (benchmarks/train_throughput.py measures it).
+    retrieval_hidden: list | None = None
     init_log_std: float = -1.5
     ppo: PPOConfig = field(default_factory=PPOConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
@@ -163,7 +167,8 @@ def control_policy(cfg: TrainConfig, obs_dim: int, act_dim: int) -> GaussianPoli
 
 
 def retrieval_policy(cfg: TrainConfig, obs_dim: int) -> RetrievalPolicy:
-    return RetrievalPolicy(obs_dim, LOCOMOTION_V1.width, cfg.policy_hidden, cfg.init_log_std + 0.5)
+    hidden = cfg.retrieval_hidden or cfg.policy_hidden
+    return RetrievalPolicy(obs_dim, LOCOMOTION_V1.width, hidden, cfg.init_log_std + 0.5)
 
 
 # --- the trainer --------------------------------------------------------------------------
@@ -184,7 +189,7 @@ class Trainer:
         self.ctrl = control_policy(cfg, c_dim, env.sim.nu)
         self.ctrl_critic = Critic(c_dim, cfg.critic_hidden)
         self.retr = retrieval_policy(cfg, r_dim)
-        self.retr_critic = Critic(r_dim, cfg.critic_hidden)
+        self.retr_critic = Critic(r_dim, cfg.retrieval_hidden or cfg.critic_hidden)
         disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
         self.disc = Discriminator(disc_in, cfg.disc.hidden)
         self.opt_ctrl = torch.optim.Adam(
