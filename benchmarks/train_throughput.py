@@ -6,7 +6,10 @@ alternating rounds so a noisy machine hurts every config alike; the first iterat
 each config is a warm-up and not counted. Prints and writes samples/s per config and the
 ratio of each to the first.
 
-    python benchmarks/train_throughput.py configs/train/racon.yaml configs/train/paper.yaml
+    python benchmarks/train_throughput.py configs/train/racon.yaml configs/train/paper.yaml \
+        --variant "retrieval_hidden=[256, 128]"
+
+``--variant KEY=VALUE`` adds the first config again with that override, measured alike.
 """
 
 from __future__ import annotations
@@ -31,14 +34,19 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--torch-threads", type=int, default=2)
     parser.add_argument(
+        "--variant", action="append", default=[], help="the first config with KEY=VALUE"
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path("benchmarks/results/train_throughput.json")
     )
     args = parser.parse_args()
+    runs = [(p.stem, p, []) for p in args.configs]
+    runs += [(f"{args.configs[0].stem} {v}", args.configs[0], [v]) for v in args.variant]
     trainers = {}
-    for path in args.configs:
-        cfg = load_train_config(path, [f"torch_threads={args.torch_threads}"])
-        trainers[path.stem] = Trainer(cfg, Path(tempfile.mkdtemp(prefix=f"bench-{path.stem}-")))
-        trainers[path.stem].iterate()  # warm-up: first allocations, first resets
+    for name, path, overrides in runs:
+        cfg = load_train_config(path, [f"torch_threads={args.torch_threads}", *overrides])
+        trainers[name] = Trainer(cfg, Path(tempfile.mkdtemp(prefix=f"bench-{path.stem}-")))
+        trainers[name].iterate()  # warm-up: first allocations, first resets
     rates: dict[str, list[float]] = {name: [] for name in trainers}
     for _ in range(args.rounds):
         for name, trainer in trainers.items():
@@ -60,7 +68,12 @@ def main() -> None:
             n: round(float(np.mean(r) / np.mean(rates[first])), 3) for n, r in rates.items()
         },
         "networks": {
-            n: {"policy": t.cfg.policy_hidden, "disc": t.cfg.disc.hidden, "lr": t.cfg.ppo.lr}
+            n: {
+                "policy": t.cfg.policy_hidden,
+                "retrieval": t.cfg.retrieval_hidden or t.cfg.policy_hidden,
+                "disc": t.cfg.disc.hidden,
+                "lr": t.cfg.ppo.lr,
+            }
             for n, t in trainers.items()
         },
     }
