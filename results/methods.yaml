@@ -6,6 +6,7 @@ methods:
     role: method
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
+    paper: {trate: 0.44, len: 99.69}
     note: "iteration 1,920 of the first run, trained with an earlier goal mix; it does not meet the trained-model targets yet (docs/training.md). The one-budget comparison and Fig. 7 use racon_v3 instead, the committed config trained from scratch (its snapshots and curve)"
     curves: curves/racon_v3
     training_curve: benchmarks/results/training_racon_v3_metrics.csv
@@ -14,18 +15,26 @@ methods:
     role: ablation
     config: configs/train/fixed_retriever.yaml
     checkpoint: models/fixed_retriever/last.safetensors
+    paper: {trate: 8.71, len: 91.54}
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train fixed_retriever 725it)"
   - name: plain_disc
     label: RACon w/o RA discriminator
     role: ablation
     config: configs/train/plain_disc.yaml
     checkpoint: models/plain_disc/last.safetensors
+    paper: {trate: 4.37, len: 95.37}
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train plain_disc 725it)"
   - name: drecon
     label: DReCon-style
     role: baseline
     config: configs/train/drecon.yaml
     checkpoint: models/drecon/last.safetensors
+    paper: {trate: 28.06, len: 82.98}
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train drecon 725it)"
   - name: amp
     label: AMP
     role: baseline
     config: configs/train/amp.yaml
     checkpoint: models/amp/last.safetensors
+    paper: {trate: 5.0, len: 96.01}
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train amp 725it)"

@@ -218,7 +218,7 @@ def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
 
 
 def _trained(samples: int, trate: float) -> dict:
-    return {"trained": {"samples": samples, "wall_s": samples / 4000}, "trate": trate}
+    return {"trained": {"samples": samples, "wall_s": samples / 4000}, "trate": trate, "len": 0.9}
 
 
 def test_common_budget_is_the_least_that_every_method_reached():
@@ -252,3 +252,20 @@ def test_a_method_naming_another_runs_curves_leaves_its_own_final_checkpoint_out
     assert [c["trate"] for c in load_budget_candidates(tmp_path, [own], final)["racon"]] == [0.26]
     # Another run's snapshots are not mixed with a final checkpoint trained elsewhere.
     assert [c["trate"] for c in load_budget_candidates(tmp_path, [other], final)["racon"]] == [0.54]
+
+
+def test_the_report_says_when_the_paper_ranks_methods_otherwise():
+    from racon.eval.report import Method, paper_table, paper_verdict
+
+    racon = Method("racon", "RACon", "method", "c", "k", paper={"trate": 0.44, "len": 99.69})
+    amp = Method("amp", "AMP", "baseline", "c", "k", paper={"trate": 5.0, "len": 96.01})
+    cands = {"racon": [{**_trained(100, 0.54), "len": 0.7}], "amp": [_trained(100, 0.08)]}
+    assert "disagree" in paper_verdict([racon, amp], cands, 100)[0]
+    assert (
+        "lowest TRate in the paper and here"
+        in paper_verdict([racon, amp], {"racon": [_trained(100, 0.05)], "amp": cands["amp"]}, 100)[
+            0
+        ]
+    )
+    rows = paper_table([racon, amp], cands, 100)
+    assert rows[2] == "| RACon | 0.44 % | 54 % | 99.69 % | 70 % |"

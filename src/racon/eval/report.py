@@ -43,6 +43,7 @@ class Method:
     # Fig. 7's training curve (metrics.csv of a run, from the repository root) when it is not
     # the checkpoint's own: a later run of the same config, to set beside the ablation's.
     training_curve: str = ""
+    paper: dict | None = None  # the paper's figures for this method (Tables 1-2): trate, len %
 
     @property
     def curves_dir(self) -> str:
@@ -128,6 +129,39 @@ def budget_table(methods: list[Method], candidates: dict, budget: int) -> list[s
             f" | {fmt(r['mve_mps'])} | {fmt(r['trate'], percent=True)}"
             f" | {fmt(r['len'], percent=True)} | {fmt(_fid(r, 'encoder'))} |"
         )
+    return rows
+
+
+def paper_verdict(methods: list[Method], candidates: dict, budget: int) -> list[str]:
+    """One plain sentence: whose TRate is lowest in the paper, and whose here."""
+    theirs = [m for m in methods if m.paper]
+    ours = [(m, at_budget(candidates.get(m.name, []), budget)) for m in theirs]
+    ours = [(m, r) for m, r in ours if r is not None]
+    if not theirs or not ours:
+        return []
+    best_paper = min(theirs, key=lambda m: m.paper["trate"])
+    best_ours = min(ours, key=lambda mr: mr[1]["trate"])[0]
+    if best_paper is best_ours:
+        return [f"{best_ours.label} has the lowest TRate in the paper and here."]
+    return [
+        f"The paper's lowest TRate is {best_paper.label}'s; here it is {best_ours.label}'s:"
+        " on this, our figures disagree with the paper's."
+    ]
+
+
+def paper_table(methods: list[Method], candidates: dict, budget: int) -> list[str]:
+    """The paper's TRate and Len (percent) beside ours at the one budget."""
+    rows = [
+        "| Method | TRate, paper | TRate, ours | Len, paper | Len, ours |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for m in methods:
+        if not m.paper:
+            continue
+        r = at_budget(candidates.get(m.name, []), budget)
+        ours = (fmt(r["trate"], percent=True), fmt(r["len"], percent=True)) if r else ("–", "–")
+        paper = f"{m.paper['trate']:.2f} %", f"{m.paper['len']:.2f} %"
+        rows.append(f"| {m.label} | {paper[0]} | {ours[0]} | {paper[1]} | {ours[1]} |")
     return rows
 
 
@@ -349,6 +383,15 @@ def budget_section(methods: list[Method], results_dir: Path, results: dict, img:
         *budget_table(methods, candidates, budget),
         "",
     ]
+    if any(m.paper for m in methods):
+        lines += [
+            "Against the paper (its Tables 1 and 2: Isaac Gym, far more samples):",
+            "",
+            *paper_table(methods, candidates, budget),
+            "",
+            *paper_verdict(methods, candidates, budget),
+            "",
+        ]
     if plot_eval_curves(methods, candidates, img / "results_eval_curves.png"):
         lines += ["Every evaluation along the runs (snapshots and final checkpoints):", ""]
         lines += ["![evaluations along training](img/results_eval_curves.png)", ""]
