@@ -20,7 +20,7 @@ from racon.api import generate
 from racon.api.controller_client import ControllerClient, goal_request, wait_healthy
 from racon.api.controller_server import ThreadedController
 from racon.api.v1 import controller_pb2 as pb
-from racon.serving.bench import free_port
+from racon.runtime.ports import free_port
 from racon.serving.settings import ControllerSettings
 
 DBS = ["cartwheel", "zombie"]  # the small committed databases: quick to load

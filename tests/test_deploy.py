@@ -867,7 +867,7 @@ def test_kubernetes_services_select_pods_and_name_their_ports():
 def gateway(tmp_path_factory):
     """A real gateway whose controller is not there (as while the controller starts)."""
     from racon.gateway.server import ThreadedGateway
-    from racon.serving.bench import free_port
+    from racon.runtime.ports import free_port
 
     settings = GatewaySettings(
         host="127.0.0.1",
@@ -892,7 +892,7 @@ def _answers(url: str) -> int:
 
 
 def test_the_viewer_health_checks_pass_on_a_gateway_and_fail_without_one(gateway, compose):
-    from racon.serving.bench import free_port
+    from racon.runtime.ports import free_port
 
     port, nobody = gateway.port, free_port()
     assert _answers(f"http://127.0.0.1:{port}{GATEWAY_HEALTH}") == 200
@@ -1033,7 +1033,7 @@ def test_up_command_takes_the_replica_options():
 
 
 def test_health_probe_says_no_for_a_port_nobody_serves():
-    from racon.serving.bench import free_port
+    from racon.runtime.ports import free_port
 
     port = free_port()
     assert probe(f"127.0.0.1:{port}", timeout_s=1) is False

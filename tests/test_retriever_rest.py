@@ -17,6 +17,7 @@ from racon.api.rest_client import RestClient, multipart, zip_database
 from racon.database import registry
 from racon.retrieval import UnknownDatabase
 from racon.retrieval.store import RedisStore, StoreError
+from racon.runtime.ports import free_port
 from racon.runtime.retriever_server import ThreadedRetriever
 from racon.runtime.settings import RetrieverSettings
 
@@ -250,12 +251,6 @@ def test_two_replicas_on_redis_converge_after_a_post(tmp_path, zombie_zip):
         RedisStore("redis://127.0.0.1:6379/0", prefix=prefix).purge()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_racon_retriever_serve_starts_serves_and_stops_on_sigterm(tmp_path):
     import signal
     import subprocess
@@ -264,7 +259,7 @@ def test_racon_retriever_serve_starts_serves_and_stops_on_sigterm(tmp_path):
     import grpc
     from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-    grpc_port, http_port = _free_port(), _free_port()
+    grpc_port, http_port = free_port(), free_port()
     cmd = [sys.executable, "-c", "from racon.cli import app; app()", "retriever", "serve"]
     cmd += ["--grpc-port", str(grpc_port), "--http-port", str(http_port)]
     cmd += ["--store", str(tmp_path / "store"), "--preload", "zombie"]

@@ -43,7 +43,7 @@ case $what in
     racon eval "$ckpt" --out "$out/speed_steps.json" > /dev/null
     racon eval "$ckpt" --course database_switch --out "$out/database_switch.json" > /dev/null
     racon eval "$ckpt" --course database_switch --database locomotion --database zombie \
-      --out "$out/plugin_zombie.json" > /dev/null
+      --plug-in zombie --out "$out/plugin_zombie.json" > /dev/null
     echo "wrote $out/{speed_steps,database_switch,plugin_zombie}.json"
     ;;
   *) usage ;;

@@ -266,13 +266,22 @@ def evaluate_cmd(
         Path | None, typer.Option(help="motion encoder for FID and MModality")
     ] = None,
     seed: Annotated[int, typer.Option()] = 0,
+    plug_in: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--plug-in",
+            help="run through the services instead: start a retriever and a controller "
+            "without this database, register it with POST /databases, drive the course "
+            "over gRPC (repeatable; every other course database is preloaded)",
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
 ) -> None:
     """Run a trained policy on a scripted goal course: TRate, Len, MVE, FID and MModality
     as JSON (FID also per segment of a database-switch course)."""
     from racon.eval import encoder as motion_encoder
     from racon.eval.courses import database_switch, speed_steps
-    from racon.eval.run import evaluate
+    from racon.eval.run import evaluate, score
     from racon.rl.checkpoint import load_policy
 
     courses = {"speed_steps": speed_steps, "database_switch": database_switch}
@@ -283,6 +292,11 @@ def evaluate_cmd(
     )
     if course == "database_switch" and len(names) < 2:
         raise _fail("the database_switch course needs two databases (--database A --database B)")
+    plugged = tuple(plug_in or ())
+    if set(plugged) - set(names):
+        raise _fail(f"--plug-in names a database the course does not use: {', '.join(plugged)}")
+    if names[0] in plugged:
+        raise _fail(f"the course starts on '{names[0]}': it must be preloaded, not plugged in")
     try:
         for name in names:
             registry.find(name)
@@ -300,14 +314,23 @@ def evaluate_cmd(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
     ) as bar:
         task = bar.add_task(f"{course}: simulated steps", total=round(seconds * 30))
-        result = evaluate(
-            policy,
-            courses[course](episodes, seconds=seconds, seed=seed),
-            names,
-            seed=seed,
-            encoder_path=encoder,
-            progress=lambda done, _: bar.update(task, completed=done),
-        )
+        goals = courses[course](episodes, seconds=seconds, seed=seed)
+        progress = lambda done, _: bar.update(task, completed=done)  # noqa: E731
+        if plugged:
+            from racon.eval.remote import RemoteEvalError
+            from racon.eval.services import run_plugged
+
+            try:
+                rec, served, done = run_plugged(checkpoint, goals, names, plugged, progress)
+            except (RemoteEvalError, OSError, RuntimeError) as exc:
+                raise _fail(str(exc)) from exc
+            dbs = {n: registry.load(n) for n in names}
+            result = score(rec, served, dbs, seed=seed, encoder_path=encoder)
+            result["through_services"] = {"plugged_in": [p.as_dict() for p in done]}
+        else:
+            result = evaluate(
+                policy, goals, names, seed=seed, encoder_path=encoder, progress=progress
+            )
     result.update(
         {
             "checkpoint": str(checkpoint),

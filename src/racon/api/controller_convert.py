@@ -76,6 +76,7 @@ def frame_to_proto(f: Frame) -> pb.CharacterFrame:
         root_position_m=f.qpos[:3].tolist(),
         root_orientation_wxyz=f.qpos[3:7].tolist(),
         root_velocity_mps=f.qvel[:3].tolist(),
+        root_angular_velocity_radps=f.qvel[3:6].tolist(),
         heading_rad=f.heading_rad,
         speed_mps=f.speed_mps,
         joint_angles_rad=f.qpos[7:].tolist(),

@@ -251,11 +251,25 @@ def segment_table(result: dict) -> list[str]:
     return rows
 
 
+def plugged_note(result: dict) -> list[str]:
+    """How the databases of a run through the services were plugged in (nothing otherwise)."""
+    plugged = result.get("through_services", {}).get("plugged_in", [])
+    if not plugged:
+        return []
+    said = "; ".join(
+        f"`{p['name']}` registered with `POST /databases` (HTTP {p['http_status']}) while the "
+        f"services ran, served by the controller {p['served_after_s']:.1f} s later"
+        for p in plugged
+    )
+    return [f"Through the services: {said}; the episodes were gRPC streams.", ""]
+
+
 def eval_command(m: Method, course: str) -> str:
     extra = {
         "speed_steps": "",
         "database_switch": " --course database_switch",
-        "plugin_zombie": " --course database_switch --database locomotion --database zombie",
+        "plugin_zombie": " --course database_switch --database locomotion --database zombie"
+        " --plug-in zombie",
     }[course]
     return f"racon eval {m.checkpoint}{extra} --out results/eval/{m.name}/{course}.json"
 
@@ -485,6 +499,7 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
         lines += [f"## {title}", ""]
         for m, r in measured:
             lines += [f"**{m.label}** (`{eval_command(m, course)}`)", "", *segment_table(r), ""]
+            lines += plugged_note(r)
     strips = sorted(img.glob("film_*.png"))
     if strips:
         lines += ["## Film strips", ""]

@@ -205,6 +205,13 @@ def evaluate(
     progress=None,
 ) -> dict:
     rec, dbs = run_course(policy, course, databases, seed, progress)
+    return score(rec, course, dbs, seed, encoder_path)
+
+
+def score(
+    rec: Recording, course: Course, dbs: dict, seed: int = 0, encoder_path: Path | None = None
+) -> dict:
+    """The figures of one recorded course run (in process, or streamed by the services)."""
     steps = course.speed.shape[0]
     fell = rec.fell_at >= 0
     result = {

@@ -20,7 +20,6 @@ import asyncio
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,8 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+
+from racon.runtime.ports import free_port
 
 PERIOD_S = 1.0 / 30.0
 
@@ -191,12 +192,6 @@ def bench_sim(
 
 
 # --- serving -------------------------------------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _histogram_share(metrics_text: str, name: str, le: str) -> tuple[float, float]:

@@ -103,7 +103,7 @@ class ReferencePose(_message.Message):
     def __init__(self, database: _Optional[str] = ..., clip_id: _Optional[int] = ..., frame_in_clip: _Optional[int] = ..., root_position_m: _Optional[_Iterable[float]] = ..., root_orientation_wxyz: _Optional[_Iterable[float]] = ..., joint_angles_rad: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class CharacterFrame(_message.Message):
-    __slots__ = ("session_id", "tick", "sim_time_s", "scheduled_unix_s", "mode", "policy_version", "policy_generation", "root_position_m", "root_orientation_wxyz", "root_velocity_mps", "heading_rad", "speed_mps", "joint_angles_rad", "body_positions_m", "reference", "retrieved", "retrieval_weights", "goal", "respawned", "frames_dropped")
+    __slots__ = ("session_id", "tick", "sim_time_s", "scheduled_unix_s", "mode", "policy_version", "policy_generation", "root_position_m", "root_orientation_wxyz", "root_velocity_mps", "heading_rad", "speed_mps", "joint_angles_rad", "body_positions_m", "reference", "retrieved", "retrieval_weights", "goal", "respawned", "frames_dropped", "root_angular_velocity_radps")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     TICK_FIELD_NUMBER: _ClassVar[int]
     SIM_TIME_S_FIELD_NUMBER: _ClassVar[int]
@@ -124,6 +124,7 @@ class CharacterFrame(_message.Message):
     GOAL_FIELD_NUMBER: _ClassVar[int]
     RESPAWNED_FIELD_NUMBER: _ClassVar[int]
     FRAMES_DROPPED_FIELD_NUMBER: _ClassVar[int]
+    ROOT_ANGULAR_VELOCITY_RADPS_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     tick: int
     sim_time_s: float
@@ -144,7 +145,8 @@ class CharacterFrame(_message.Message):
     goal: GoalEcho
     respawned: bool
     frames_dropped: int
-    def __init__(self, session_id: _Optional[str] = ..., tick: _Optional[int] = ..., sim_time_s: _Optional[float] = ..., scheduled_unix_s: _Optional[float] = ..., mode: _Optional[_Union[ControlMode, str]] = ..., policy_version: _Optional[str] = ..., policy_generation: _Optional[int] = ..., root_position_m: _Optional[_Iterable[float]] = ..., root_orientation_wxyz: _Optional[_Iterable[float]] = ..., root_velocity_mps: _Optional[_Iterable[float]] = ..., heading_rad: _Optional[float] = ..., speed_mps: _Optional[float] = ..., joint_angles_rad: _Optional[_Iterable[float]] = ..., body_positions_m: _Optional[_Iterable[float]] = ..., reference: _Optional[_Union[ReferencePose, _Mapping]] = ..., retrieved: _Optional[bool] = ..., retrieval_weights: _Optional[_Iterable[float]] = ..., goal: _Optional[_Union[GoalEcho, _Mapping]] = ..., respawned: _Optional[bool] = ..., frames_dropped: _Optional[int] = ...) -> None: ...
+    root_angular_velocity_radps: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, session_id: _Optional[str] = ..., tick: _Optional[int] = ..., sim_time_s: _Optional[float] = ..., scheduled_unix_s: _Optional[float] = ..., mode: _Optional[_Union[ControlMode, str]] = ..., policy_version: _Optional[str] = ..., policy_generation: _Optional[int] = ..., root_position_m: _Optional[_Iterable[float]] = ..., root_orientation_wxyz: _Optional[_Iterable[float]] = ..., root_velocity_mps: _Optional[_Iterable[float]] = ..., heading_rad: _Optional[float] = ..., speed_mps: _Optional[float] = ..., joint_angles_rad: _Optional[_Iterable[float]] = ..., body_positions_m: _Optional[_Iterable[float]] = ..., reference: _Optional[_Union[ReferencePose, _Mapping]] = ..., retrieved: _Optional[bool] = ..., retrieval_weights: _Optional[_Iterable[float]] = ..., goal: _Optional[_Union[GoalEcho, _Mapping]] = ..., respawned: _Optional[bool] = ..., frames_dropped: _Optional[int] = ..., root_angular_velocity_radps: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class DriveError(_message.Message):
     __slots__ = ("kind", "message", "goal_id")
