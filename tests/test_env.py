@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -223,3 +225,23 @@ def test_a_pipelined_step_that_fails_waits_for_the_half_in_flight(env):
     with pytest.raises(RuntimeError, match="policy failed"):
         env.sim.step_pipelined(targets)
     assert np.all(np.isfinite(env.sim.state))
+
+
+def test_a_minimum_interval_holds_back_the_retrieval_flag():
+    """Asked to retrieve at every step, the learnable retriever retrieves every 4th step
+    with min_retrieval_interval 4 (after the forced retrieval of the episode start)."""
+    dbs = {"locomotion": registry.load("locomotion")}
+    retriever = LocalRetriever()
+    retriever.register("locomotion", dbs["locomotion"])
+    cfg = EnvConfig(num_envs=3, databases=("locomotion",), database_probs=(1.0,), threads=1)
+    e = RaconEnv(dataclasses.replace(cfg, min_retrieval_interval=4), dbs, retriever, seed=1)
+    try:
+        pattern = []
+        for _ in range(9):
+            e.retrieve(np.zeros((3, 24)), np.ones(3))
+            pattern.append(bool(e.retrieved[0]))
+            e.step(np.zeros((3, 28)))
+        # Clips here are longer than 9 steps, so no retrieval is forced by a clip's end.
+        assert pattern == [True, False, False, False, True, False, False, False, True]
+    finally:
+        e.close()

@@ -1,5 +1,6 @@
 # Ablation (paper Table 2, "w/o learnable retriever"): the shipped RACon config with the
-# hand-set feature weights of the motion-matching baseline, a retrieval every 10 steps.
+# hand-set feature weights of the motion-matching baseline, a retrieval after every 10
+# steps without one (every 11th step).
 name: fixed_retriever
 env:
   num_envs: 256

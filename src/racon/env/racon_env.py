@@ -47,7 +47,11 @@ class EnvConfig:
     # episodes (reference state initialisation).
     reference_in_control: bool = True
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
-    retrieval_interval: int = 10  # steps between retrievals of the fixed retriever
+    # The fixed retriever retrieves after this many steps without one (every 11th step).
+    retrieval_interval: int = 10
+    # The learnable retriever's flag is obeyed only this many steps after its last
+    # retrieval (0: always); clip ends and episode starts still retrieve.
+    min_retrieval_interval: int = 0
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
@@ -253,7 +257,9 @@ class RaconEnv:
         n = self.n
         exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
         if self.cfg.learnable_retriever and flags is not None:
-            want = flags.astype(bool)
+            # since_retrieval counts the steps after the last retrieval's, so + 1.
+            wait = self.since_retrieval + 1 < self.cfg.min_retrieval_interval
+            want = flags.astype(bool) & ~wait
             weights = np.exp(
                 np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log)
             )

@@ -35,6 +35,7 @@ ENV_FIELDS = (
     "reference_in_control",
     "learnable_retriever",
     "retrieval_interval",
+    "min_retrieval_interval",
     "max_weight_log",
     "max_turn_per_clip_rad",
     "fall_height_m",
