@@ -182,51 +182,6 @@ def test_the_environment_applies_a_switched_database():
     env.close()
 
 
-def test_pipelined_step_matches_one_batch_step():
-    """Two halves, the second's targets computed while the first's physics runs, give the
-    same states and body poses as one batch step; the observations of a slice of
-    characters are those rows of the whole batch's."""
-    dbs = {"locomotion": registry.load("locomotion")}
-    retriever = LocalRetriever()
-    retriever.register("locomotion", dbs["locomotion"])
-    envs = [RaconEnv(EnvConfig(num_envs=7, databases=("locomotion",), database_probs=(1.0,),
-                               threads=2), dbs, retriever, seed=5) for _ in range(2)]  # fmt: skip
-    a, b = envs
-    try:
-        rng = np.random.default_rng(0)
-        actions = rng.uniform(-1.0, 1.0, (a.n, a.sim.nu))
-        for rows in a.sim.halves:
-            np.testing.assert_array_equal(
-                a.control_observation(rows), a.control_observation()[rows]
-            )
-        called = []
-
-        def targets(rows):
-            called.append((rows.start, rows.stop))
-            return b.pd_targets(actions[rows], rows)
-
-        for _ in range(3):
-            a.sim.step(a.pd_targets(actions))
-            b.sim.step_pipelined(targets)
-        assert called[:2] == [(0, 4), (4, 7)]
-        np.testing.assert_array_equal(a.sim.state, b.sim.state)
-        np.testing.assert_array_equal(a.sim.body_pos, b.sim.body_pos)
-    finally:
-        for e in envs:
-            e.close()
-
-
-def test_a_pipelined_step_that_fails_waits_for_the_half_in_flight(env):
-    def targets(rows):
-        if rows.start > 0:
-            raise RuntimeError("policy failed")
-        return env.pd_targets(np.zeros((rows.stop - rows.start, env.sim.nu)), rows)
-
-    with pytest.raises(RuntimeError, match="policy failed"):
-        env.sim.step_pipelined(targets)
-    assert np.all(np.isfinite(env.sim.state))
-
-
 def test_a_minimum_interval_holds_back_the_retrieval_flag():
     """Asked to retrieve at every step, the learnable retriever retrieves every 4th step
     with min_retrieval_interval 4 (after the forced retrieval of the episode start)."""

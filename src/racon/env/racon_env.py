@@ -235,9 +235,8 @@ class RaconEnv:
             np.where(moving, turn, 0.0),
         )
 
-    def character_observation(self, rows: slice = slice(None)) -> np.ndarray:
-        sim = self.sim
-        return obs.character(sim.qpos[rows], sim.qvel[rows], sim.body_pos[rows])
+    def character_observation(self) -> np.ndarray:
+        return obs.character(self.sim.qpos, self.sim.qvel, self.sim.body_pos)
 
     def retrieval_observation(self) -> np.ndarray:
         """(N, 108 + 2 + 24 + 1): character, goal, raw query, share of the clip left."""
@@ -289,32 +288,30 @@ class RaconEnv:
 
     # --- control half-step ----------------------------------------------------------
 
-    def control_observation(self, rows: slice = slice(None)) -> np.ndarray:
-        """(N, 108 + 2 + 80): character, goal, and the reference one step ahead (of the
-        characters in ``rows``, all by default)."""
-        qpos = self.sim.qpos[rows]
+    def control_observation(self) -> np.ndarray:
+        """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
         if self.cfg.reference_in_control:
-            ref_qpos, ref_qvel, ref_body = self.reference_state(1, rows)
-            ref = obs.reference(qpos, ref_qpos, ref_qvel, ref_body)
+            ref_qpos, ref_qvel, ref_body = self.reference_state(1)
+            ref = obs.reference(self.sim.qpos, ref_qpos, ref_qvel, ref_body)
         else:
-            ref = np.zeros((qpos.shape[0], obs.REFERENCE_DIM))  # same width, one network code
+            ref = np.zeros((self.n, obs.REFERENCE_DIM))  # same width, so one network code
         return np.concatenate(
             [
-                self.character_observation(rows),
-                obs.goal(qpos[:, 3:ROOT_QPOS], self.goals.velocity[rows]),
+                self.character_observation(),
+                obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
                 ref,
             ],
             axis=1,
         ).astype(np.float32)
 
-    def pd_targets(self, actions: np.ndarray, rows: slice = slice(None)) -> np.ndarray:
+    def pd_targets(self, actions: np.ndarray) -> np.ndarray:
         """Residual PD targets around the reference's next pose (or the zero pose, without a
-        reference), within the joint limits; ``actions`` are those of ``rows``."""
+        reference), within the joint limits."""
         lay = layout()
         if self.cfg.reference_in_control:
-            base = self.table.qpos[self.ref_frame[rows] + 1, ROOT_QPOS:]
+            base = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
         else:
-            base = np.zeros((actions.shape[0], len(lay.lower)))
+            base = np.zeros((self.n, len(lay.lower)))
         return np.clip(base + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
 
     def step(self, actions: np.ndarray) -> StepResult:

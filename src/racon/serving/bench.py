@@ -123,7 +123,7 @@ def bench_sim(
     out_state = np.empty((slots, sim.substeps, sim.state.shape[1]))
     for _ in range(5):
         ctl.tick()  # warm up (first retrievals, torch kernels)
-    full, sim_policy, sequential, raw = [], [], [], []
+    full, sim_policy, raw = [], [], []
     phases = {"retrievals_per_step": [], "falls_per_step": []}
     for _ in range(rounds):
         # 1. The whole serving step: retrieval policy, batched retrieval and stitching,
@@ -134,23 +134,15 @@ def bench_sim(
             phases["retrievals_per_step"].append(res.retrievals)
             phases["falls_per_step"].append(res.falls)
         full.append(slots * steps / (time.perf_counter() - t0))
-        # 2. Simulation with policy inference as the controller steps it: observation,
-        #    controller and PD targets per half of the characters, each half's physics
-        #    (rollout + kinematics) started as soon as its targets are ready, so the second
-        #    half's inference overlaps the first half's physics. Each step from this
-        #    round's states.
+        # 2. Simulation with policy inference: observation, controller, PD targets,
+        #    BatchSim.step (rollout + kinematics), each step from this round's states.
         state = sim.state.copy()
         t0 = time.perf_counter()
         for _ in range(steps):
             sim.state[:] = state
-            sim.step_pipelined(lambda rows: ctl.pd_targets(ctl.policy, rows))
+            actions = ctl.policy.control_actions(env.control_observation())
+            sim.step(env.pd_targets(actions))
         sim_policy.append(slots * steps / (time.perf_counter() - t0))
-        # 2b. The same work in sequence (all targets, then all physics), for comparison.
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.state[:] = state
-            sim.step(ctl.pd_targets(ctl.policy))
-        sequential.append(slots * steps / (time.perf_counter() - t0))
         # 3. Raw MuJoCo: the same states and PD targets rolled out again, nothing else.
         sim.state[:] = state
         sim.update_kinematics()
@@ -169,9 +161,7 @@ def bench_sim(
         raw.append(slots * steps / (time.perf_counter() - t0))
     runner.close()
     ctl.close_all()
-    full_m, sp_m, seq_m, raw_m = (
-        float(np.median(v)) for v in (full, sim_policy, sequential, raw)
-    )
+    full_m, sp_m, raw_m = (float(np.median(v)) for v in (full, sim_policy, raw))
     return {
         "benchmark": "sim_throughput",
         "characters": slots,
@@ -187,14 +177,11 @@ def bench_sim(
         "sim_with_policy_control_steps_per_s": round(sp_m),
         "ratio": round(sp_m / raw_m, 3),
         "target_ratio": 0.7,
-        "sim_with_policy_sequential_control_steps_per_s": round(seq_m),
-        "sequential_ratio": round(seq_m / raw_m, 3),
         "full_serving_step_control_steps_per_s": round(full_m),
         "full_serving_step_ratio": round(full_m / raw_m, 3),
         "per_round": {
             "full_step": [round(v) for v in full],
             "sim_with_policy": [round(v) for v in sim_policy],
-            "sim_with_policy_sequential": [round(v) for v in sequential],
             "raw": [round(v) for v in raw],
         },
         "mean_retrievals_per_step": round(float(np.mean(phases["retrievals_per_step"])), 1),

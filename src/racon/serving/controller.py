@@ -370,14 +370,6 @@ class Controller:
             db = np.array([self.database_names.index(s.goal.database)])
             self._spawn(np.array([s.slot]), db, np.zeros((1, 3)), np.array([s.goal.direction_rad]))
 
-    def pd_targets(self, policy: Policy, rows: slice = slice(None)) -> np.ndarray:
-        """The control policy's PD targets for the slots in ``rows`` (a non-finite action
-        is replaced by the reference's pose)."""
-        env = self.env
-        actions = policy.control_actions(env.control_observation(rows))
-        actions[~np.isfinite(actions).all(axis=1)] = 0.0
-        return env.pd_targets(actions, rows)
-
     def tick(
         self, scheduled_monotonic_s: float | None = None, scheduled_unix_s: float | None = None
     ) -> TickResult:
@@ -438,8 +430,9 @@ class Controller:
         fell = np.zeros(idx.size, dtype=bool)
         ref_qpos = np.zeros((idx.size, sim.nq))
         if mode == PHYSICS:
-            # The second half's policy runs while the first half's physics does.
-            sim.step_pipelined(lambda rows: self.pd_targets(policy, rows))
+            actions = policy.control_actions(env.control_observation())
+            actions[~np.isfinite(actions).all(axis=1)] = 0.0
+            sim.step(env.pd_targets(actions))
             sim.state[parked] = self._parked_state[parked]
             env.ref_frame[idx[can_step]] += 1
             env.steps[idx] += 1

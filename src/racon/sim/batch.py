@@ -4,17 +4,10 @@ All state lives in one array of MuJoCo "full physics" states (N, 70): time, qpos
 A control step holds each character's PD targets for ``substeps`` physics steps, run by
 ``mujoco.rollout`` on a persistent thread pool; only the forward kinematics needed for
 observations is done per character afterwards.
-
-:meth:`BatchSim.step_pipelined` steps the characters in two halves: the physics of the
-first half runs (in C, without the GIL) while the caller computes the second half's PD
-targets, so policy inference, which runs on one core, overlaps the simulation instead of
-leaving the second core idle.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -50,10 +43,6 @@ class BatchSim:
         self.warmstart = np.zeros((self.num, self.nv))
         self._datas = [mujoco.MjData(self.model) for _ in range(config.threads)]
         self._runner = rollout.Rollout(nthread=config.threads)
-        half = (self.num + 1) // 2
-        self.halves = (slice(0, half), slice(half, self.num))
-        # Pipelined steps: the halves' physics runs on this one worker, in order.
-        self._worker: ThreadPoolExecutor | None = None
         self._fk = mujoco.MjData(self.model)
         self._out_state = np.empty((self.num, self.substeps, nstate))
         self._out_sensor = np.empty((self.num, self.substeps, self.model.nsensordata))
@@ -83,67 +72,31 @@ class BatchSim:
 
     def step(self, ctrl: np.ndarray) -> None:
         """One control step: ``ctrl`` (N, 28) PD targets held for every physics substep."""
-        everyone = slice(0, self.num)
-        self._rollout(ctrl, everyone)
-        self._finish(everyone)
-
-    def step_pipelined(self, targets: Callable[[slice], np.ndarray]) -> None:
-        """One control step like :meth:`step`, with ``targets(rows)`` giving the PD targets
-        of a slice of characters: called for the first half, whose physics then starts on
-        a worker thread, and for the second half meanwhile. ``targets`` may read the state
-        of its own rows only (the other half may be mid-step). Returns when both are done.
-
-        Only ``mujoco.rollout``, which releases the GIL, runs on the worker: the kinematics
-        of the first half, a Python loop, runs here while the second half's physics runs.
-        """
-        if self._worker is None:
-            self._worker = ThreadPoolExecutor(1, thread_name_prefix="batchsim")
-        pending = []
-        try:
-            for rows in self.halves:
-                ctrl = targets(rows)
-                pending.append((rows, self._worker.submit(self._rollout, ctrl, rows)))
-        finally:
-            for _, job in pending:
-                job.exception()  # wait, whatever happened
-        for rows, job in pending:
-            job.result()
-            self._finish(rows)
-
-    def _rollout(self, ctrl: np.ndarray, rows: slice) -> None:
-        # Row slices of C-ordered arrays are contiguous views: rollout reads and writes them
-        # in place, and two halves never touch the same rows.
         self._runner.rollout(
             self.model,
             self._datas,
-            self.state[rows],
+            self.state,
             ctrl[:, None, :],
             nstep=self.substeps,
-            initial_warmstart=self.warmstart[rows],
-            state=self._out_state[rows],
-            sensordata=self._out_sensor[rows],
+            initial_warmstart=self.warmstart,
+            state=self._out_state,
+            sensordata=self._out_sensor,
         )
+        self.state[:] = self._out_state[:, -1]
+        self.update_kinematics()
 
-    def _finish(self, rows: slice) -> None:
-        self.state[rows] = self._out_state[rows, -1]
-        self.update_kinematics(rows)
-
-    def update_kinematics(self, idx: np.ndarray | slice | None = None) -> None:
+    def update_kinematics(self, idx: np.ndarray | None = None) -> None:
         """Body poses of characters ``idx`` (all by default) from their qpos."""
         model, data, kinematics = self.model, self._fk, mujoco.mj_kinematics
         # One Python round trip per character: the views are bound once, not per character
         # (each attribute read of MjData builds a new array; a quarter of this loop's time).
         qpos, xpos, xquat = data.qpos, data.xpos[1:], data.xquat[1:]
         states, body_pos, body_quat = self.qpos, self.body_pos, self.body_quat
-        if idx is None:
-            idx = slice(0, self.num)
-        for i in range(*idx.indices(self.num)) if isinstance(idx, slice) else np.atleast_1d(idx):
+        for i in range(self.num) if idx is None else np.atleast_1d(idx):
             qpos[:] = states[i]
             kinematics(model, data)
             body_pos[i] = xpos
             body_quat[i] = xquat
 
     def close(self) -> None:
-        if self._worker is not None:
-            self._worker.shutdown()
         self._runner.close()
