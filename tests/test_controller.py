@@ -6,6 +6,7 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -365,6 +366,30 @@ def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(checkpoint, tm
                     s.close()
 
         run(main())
+
+
+@pytest.mark.e2e
+def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp_path):
+    watched = tmp_path / "last.safetensors"
+    shutil.copyfile(checkpoint, watched)
+    settings = _settings(
+        databases=["cartwheel"], slots=1, checkpoint=watched, checkpoint_poll_s=0.05
+    )
+    with ThreadedController(settings) as proc:
+
+        async def generation_after(seconds: float) -> int:
+            await asyncio.sleep(seconds)
+            async with ControllerClient(target(proc)) as client:
+                return (await client.status()).policy_generation
+
+        # Loaded at start; the watcher's polls since have not loaded the same file again.
+        assert run(generation_after(0.5)) == 1
+        # The trainer replaces the file atomically: the new one is loaded, once.
+        fresh = tmp_path / "fresh.safetensors"
+        shutil.copyfile(checkpoint, fresh)
+        os.utime(fresh, ns=(watched.stat().st_mtime_ns + 10**9,) * 2)
+        os.replace(fresh, watched)
+        assert run(generation_after(0.8)) == 2
 
 
 # --- shutdown --------------------------------------------------------------------------------

@@ -13,7 +13,6 @@ then the server stops.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from dataclasses import dataclass, field
 
@@ -33,7 +32,7 @@ from racon.runtime.grpc_server import (
 )
 from racon.serving.controller import Controller, ControllerConfig
 from racon.serving.databases import DatabaseFollower
-from racon.serving.hub import ControllerHub
+from racon.serving.hub import ControllerHub, file_stamp
 from racon.serving.metrics import ControllerMetrics
 from racon.serving.published import PolicyFeed
 from racon.serving.settings import ControllerSettings
@@ -121,11 +120,15 @@ class ControllerProcess:
             self.controller, self.metrics, s.first_goal_timeout_s, step_lead=s.step_lead
         )
         if s.checkpoint is not None:
-            if s.checkpoint.exists():
-                with contextlib.suppress(Exception):  # logged; kinematic until one loads
+            # Stamped before loading: a file replaced during the load is loaded again.
+            served = file_stamp(s.checkpoint)
+            if served is not None:
+                try:
                     await self.hub.load_policy(s.checkpoint)
+                except Exception:  # logged; kinematic until one loads
+                    served = None
             if s.checkpoint_poll_s > 0:
-                self.hub.watch_checkpoint(s.checkpoint, s.checkpoint_poll_s)
+                self.hub.watch_checkpoint(s.checkpoint, s.checkpoint_poll_s, served)
         if s.policy_run:
             self.feed = await asyncio.to_thread(
                 PolicyFeed, s.redis_url, s.policy_run, s.policy_prefix

@@ -45,6 +45,15 @@ def step_lead(recent_step_s: Iterable[float], period_s: float) -> float:
     return min(steps[int(0.9 * (len(steps) - 1))], 0.5 * period_s)
 
 
+def file_stamp(path: Path) -> tuple[int, int] | None:
+    """(modification time in ns, size) of ``path``, or None where it cannot be read."""
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size
+
+
 class ControllerHub:
     def __init__(
         self,
@@ -165,18 +174,17 @@ class ControllerHub:
         log.info("serving policy %s (generation %d)", policy.version, policy.generation)
         return policy
 
-    def watch_checkpoint(self, path: Path, poll_s: float) -> None:
-        """Load ``path`` whenever it changes (the trainer replaces it atomically)."""
-        self._watch_task = asyncio.create_task(self._watch(Path(path), poll_s))
+    def watch_checkpoint(
+        self, path: Path, poll_s: float, served: tuple[int, int] | None = None
+    ) -> None:
+        """Load ``path`` whenever it changes (the trainer replaces it atomically).
+        ``served``: the file's stamp (:func:`file_stamp`) when the policy serving now was
+        loaded from it, so that version is not loaded a second time."""
+        self._watch_task = asyncio.create_task(self._watch(Path(path), poll_s, served))
 
-    async def _watch(self, path: Path, poll_s: float) -> None:
-        seen = None
+    async def _watch(self, path: Path, poll_s: float, seen: tuple[int, int] | None) -> None:
         while not self._stopped:
-            try:
-                st = path.stat()
-                stamp = (st.st_mtime_ns, st.st_size)
-            except OSError:
-                stamp = None
+            stamp = file_stamp(path)
             if stamp is not None and stamp != seen:
                 seen = stamp
                 with contextlib.suppress(Exception):
