@@ -450,7 +450,12 @@ def test_controllers_spread_queries_and_survive_sigkill_of_a_retriever(cluster):
     assert q2 > q1[1], "retriever-1 took no queries after retriever-0 died"
     for d in drivers:
         assert d.ends == [] and d.drive_errors == [], (d.ends, d.drive_errors)
-        assert sum(t > t_kill for t in d.times) >= 30 * 4 * 0.6
+        # Frames keep coming at the rate this stream had just before the kill: a loaded or
+        # slow machine lowers both (the frame rate, like the gaps, is charged to the kill
+        # only beyond what the same stream showed without it).
+        rate_before = sum(t_kill - 3.0 < t <= t_kill for t in d.times) / 3.0
+        rate_after = sum(t > t_kill for t in d.times) / (t_end - t_kill)
+        assert rate_before > 0 and rate_after >= 0.6 * rate_before, (rate_before, rate_after)
     _check_gap(after, bare_after, "SIGKILL of retriever-0", before)
 
 
