@@ -92,8 +92,10 @@ def run_plugged(
             controller_port=free_port(),
             metrics_port=free_port(),
         )
-        replicas = ReplicaSet(plan).start()
+        replicas = ReplicaSet(plan)
         try:
+            # Inside the try: a replica that never turns healthy leaves none running.
+            replicas.start()
             controller = replicas.controllers[0].grpc
             done = [plug_in(replicas.retrievers[0].http, controller, n) for n in plugged]
             episodes = asyncio.run(drive_course(controller, course, names, progress))
