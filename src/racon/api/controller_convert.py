@@ -63,48 +63,51 @@ def goal_request(
     return pb.DriveRequest(goal=goal)
 
 
-def frame_to_proto(f: Frame) -> pb.CharacterFrame:
+def fill_frame(m: pb.CharacterFrame, f: Frame) -> pb.CharacterFrame:
+    """Write ``f`` into the empty message ``m``. The fields are set in place: building the
+    frame inside its DriveResponse avoids copying it (100 frames per step go through here,
+    on the event loop that also sends them)."""
     ref = f.reference
-    return pb.CharacterFrame(
-        session_id=f.session_id,
-        tick=f.tick,
-        sim_time_s=f.sim_time_s,
-        scheduled_unix_s=f.scheduled_unix_s,
-        mode=MODES[f.mode],
-        policy_version=f.policy_version,
-        policy_generation=f.policy_generation,
-        root_position_m=f.qpos[:3].tolist(),
-        root_orientation_wxyz=f.qpos[3:7].tolist(),
-        root_velocity_mps=f.qvel[:3].tolist(),
-        root_angular_velocity_radps=f.qvel[3:6].tolist(),
-        heading_rad=f.heading_rad,
-        speed_mps=f.speed_mps,
-        joint_angles_rad=f.qpos[7:].tolist(),
-        body_positions_m=f.body_pos.reshape(-1).tolist(),
-        reference=pb.ReferencePose(
-            database=ref.database,
-            clip_id=ref.clip_id,
-            frame_in_clip=ref.frame_in_clip,
-            root_position_m=ref.qpos[:3].tolist(),
-            root_orientation_wxyz=ref.qpos[3:7].tolist(),
-            joint_angles_rad=ref.qpos[7:].tolist(),
-        ),
-        retrieved=f.retrieved,
-        retrieval_weights=f.weights.tolist(),
-        goal=pb.GoalEcho(
-            goal_id=f.goal.goal_id,
-            direction_rad=f.goal.direction_rad,
-            speed_mps=f.goal.speed_mps,
-            database=f.goal.database,
-        ),
-        respawned=f.respawned,
-        frames_dropped=f.frames_dropped,
-    )
+    qpos, qvel, ref_qpos = f.qpos.tolist(), f.qvel.tolist(), ref.qpos.tolist()
+    m.session_id = f.session_id
+    m.tick = f.tick
+    m.sim_time_s = f.sim_time_s
+    m.scheduled_unix_s = f.scheduled_unix_s
+    m.mode = MODES[f.mode]
+    m.policy_version = f.policy_version
+    m.policy_generation = f.policy_generation
+    m.root_position_m.extend(qpos[:3])
+    m.root_orientation_wxyz.extend(qpos[3:7])
+    m.root_velocity_mps.extend(qvel[:3])
+    m.root_angular_velocity_radps.extend(qvel[3:6])
+    m.heading_rad = f.heading_rad
+    m.speed_mps = f.speed_mps
+    m.joint_angles_rad.extend(qpos[7:])
+    m.body_positions_m.extend(f.body_pos.ravel().tolist())
+    r = m.reference
+    r.database = ref.database
+    r.clip_id = ref.clip_id
+    r.frame_in_clip = ref.frame_in_clip
+    r.root_position_m.extend(ref_qpos[:3])
+    r.root_orientation_wxyz.extend(ref_qpos[3:7])
+    r.joint_angles_rad.extend(ref_qpos[7:])
+    m.retrieved = f.retrieved
+    m.retrieval_weights.extend(f.weights.tolist())
+    g = m.goal
+    g.goal_id = f.goal.goal_id
+    g.direction_rad = f.goal.direction_rad
+    g.speed_mps = f.goal.speed_mps
+    g.database = f.goal.database
+    m.respawned = f.respawned
+    m.frames_dropped = f.frames_dropped
+    return m
 
 
 def event_to_proto(event: Frame | ErrorEvent) -> pb.DriveResponse:
     if isinstance(event, Frame):
-        return pb.DriveResponse(frame=frame_to_proto(event))
+        response = pb.DriveResponse()
+        fill_frame(response.frame, event)
+        return response
     return pb.DriveResponse(
         error=pb.DriveError(
             kind=ERROR_KINDS.get(event.kind, pb.DRIVE_ERROR_KIND_UNSPECIFIED),

@@ -10,7 +10,7 @@ bounded queue, delivered before the next frame.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,9 +29,11 @@ class ReferenceView:
     qpos: np.ndarray  # (35,) root position, root quaternion wxyz, 28 hinge angles
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Frame:
-    """What a character did at one 30 Hz step (all arrays are copies)."""
+    """What a character did at one 30 Hz step (all arrays are copies). Each frame belongs
+    to one session, which stamps ``frames_dropped`` when the frame is taken; it is mutable
+    so that stamp costs an attribute write, not a copy of the frame (100 per step)."""
 
     session_id: str
     tick: int
@@ -119,6 +121,7 @@ class Session:
         out: list[Frame | ErrorEvent] = list(self._errors)
         self._errors.clear()
         if self._latest is not None:
-            out.append(replace(self._latest, frames_dropped=self.frames_dropped))
+            self._latest.frames_dropped = self.frames_dropped
+            out.append(self._latest)
             self._latest = None
         return out
