@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from racon.cli import app
 from racon.rl.checkpoint import load_policy
 from racon.rl.discriminator import discriminator_loss, prior_reward
-from racon.rl.networks import Discriminator
+from racon.rl.networks import Critic, Discriminator, ValueNormalizer
 from racon.rl.ppo import PPOConfig, gae, scheduled_lr
 from racon.rl.train import load_train_config
 
@@ -90,6 +90,54 @@ def test_the_retrieval_policy_can_have_its_own_size(tmp_path):
     assert widths[0] == 8  # the retriever's trunk as asked
     ctrl = [m.out_features for m in policy.ctrl.modules() if isinstance(m, torch.nn.Linear)]
     assert ctrl[:2] == [32, 32]  # the controller keeps policy_hidden
+
+
+def test_value_normaliser_scales_returns_to_unit_deviation_and_back():
+    torch.manual_seed(0)
+    scale = ValueNormalizer()
+    returns = 20.0 + 5.0 * torch.randn(4000)
+    for chunk in returns.split(1000):  # rollouts arrive one at a time
+        scale.update(chunk.reshape(-1, 1))
+    z = scale.normalize(returns)
+    assert abs(z.mean().item()) < 1e-3 and abs(z.std().item() - 1.0) < 1e-3
+    assert torch.allclose(scale.denormalize(z), returns, atol=1e-4)
+
+
+def test_a_scaled_critic_predicts_returns_and_is_fitted_in_the_scaled_units():
+    torch.manual_seed(0)
+    obs, returns = torch.randn(256, 6), 30.0 + 4.0 * torch.randn(256)
+    plain, scaled = Critic(6, [16]), Critic(6, [16], normalize_value=True)
+    scaled.net.load_state_dict(plain.net.state_dict())
+    assert "value_norm.mean" in scaled.state_dict() and "value_norm.mean" not in plain.state_dict()
+    assert torch.allclose(plain.value_loss(obs, returns), (plain(obs) - returns).pow(2).mean())
+    scaled.update_value_scale(returns)
+    # forward() is in returns, the loss in units of the returns' deviation: one variance apart.
+    var = returns.var(unbiased=False)
+    assert torch.allclose(
+        scaled.value_loss(obs, returns) * var, (scaled(obs) - returns).pow(2).mean(), rtol=1e-4
+    )
+    # A critic that predicts the mean return exactly has the returns' variance as its raw loss.
+    with torch.no_grad():
+        scaled.net[-1].weight.zero_()
+        scaled.net[-1].bias.zero_()
+    assert torch.allclose(scaled(obs), torch.full((256,), returns.mean().item()), atol=1e-3)
+
+
+def test_training_with_scaled_values_keeps_the_statistics_in_its_checkpoint(tmp_path):
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    args += ["--set", "ppo.normalize_value=true"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
+        for critic in ("ctrl_critic", "retr_critic"):
+            count = f.get_tensor(f"{critic}.value_norm.count").item()
+            assert count == pytest.approx(2 * 16 * 8, abs=1)  # two rollouts of returns
+            assert f.get_tensor(f"{critic}.value_norm.mean").item() > 0  # rewards are positive
+    result = CliRunner().invoke(app, [*args, "--resume", "--set", "iterations=3"])
+    assert result.exit_code == 0 and "resumed" in result.output, result.output
+    with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
+        # Resumed with the statistics, not started again: three rollouts counted.
+        assert f.get_tensor("ctrl_critic.value_norm.count").item() == pytest.approx(3 * 128, abs=1)
 
 
 def test_training_smoke_run_and_resume(tmp_path):

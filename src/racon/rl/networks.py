@@ -113,14 +113,46 @@ class RetrievalPolicy(nn.Module):
         return torch.cat([weights.mean, (flag.probs > 0.5).float()[:, None]], dim=1)
 
 
+class ValueNormalizer(Normalizer):
+    """Running mean and variance of the returns a critic is fitted to (no clipping)."""
+
+    def __init__(self) -> None:
+        super().__init__(1)
+
+    def normalize(self, returns: torch.Tensor) -> torch.Tensor:
+        return (returns - self.mean) / torch.sqrt(self.var + 1e-8)
+
+    def denormalize(self, values: torch.Tensor) -> torch.Tensor:
+        return values * torch.sqrt(self.var + 1e-8) + self.mean
+
+
 class Critic(nn.Module):
-    def __init__(self, obs_dim: int, hidden: list[int]) -> None:
+    """V(s). With ``normalize_value`` the network predicts returns in units of their running
+    standard deviation about their running mean, so its targets keep a scale of about one
+    while the returns grow from a few to tens (``forward`` still gives returns)."""
+
+    def __init__(self, obs_dim: int, hidden: list[int], normalize_value: bool = False) -> None:
         super().__init__()
         self.norm = Normalizer(obs_dim)
         self.net = mlp([obs_dim, *hidden, 1])
+        self.value_norm = ValueNormalizer() if normalize_value else None
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(self.norm(obs)).squeeze(-1)
+        out = self.net(self.norm(obs)).squeeze(-1)
+        return out if self.value_norm is None else self.value_norm.denormalize(out)
+
+    def value_loss(self, obs: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+        """Mean squared error, in the normalised scale when the critic has one."""
+        if self.value_norm is None:
+            return (self(obs) - returns).pow(2).mean()
+        out = self.net(self.norm(obs)).squeeze(-1)
+        return (out - self.value_norm.normalize(returns)).pow(2).mean()
+
+    @torch.no_grad()
+    def update_value_scale(self, returns: torch.Tensor) -> None:
+        """Fold a rollout's returns into the running statistics (no-op without them)."""
+        if self.value_norm is not None:
+            self.value_norm.update(returns.reshape(-1, 1))
 
 
 class Discriminator(nn.Module):

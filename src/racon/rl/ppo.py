@@ -45,6 +45,8 @@ class PPOConfig:
     target_kl: float = 0.05  # stop the epochs early past this
     # Anneal the policies' learning rate linearly from lr to lr_end over the run (None: fixed).
     lr_end: float | None = None
+    # Fit the critics to returns scaled by their running mean and deviation (Critic).
+    normalize_value: bool = False
 
 
 def scheduled_lr(cfg: PPOConfig, progress: float) -> float:
@@ -74,8 +76,7 @@ def ppo_update(
             surrogate = torch.min(
                 ratio * adv[mb], torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv[mb]
             )
-            value = critic(batch["obs_critic"][mb])
-            value_loss = (value - batch["returns"][mb]).pow(2).mean()
+            value_loss = critic.value_loss(batch["obs_critic"][mb], batch["returns"][mb])
             loss = (
                 -surrogate.mean() + cfg.value_coef * value_loss - cfg.entropy_coef * entropy.mean()
             )

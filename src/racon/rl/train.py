@@ -187,9 +187,10 @@ class Trainer:
         c_dim = env.control_observation().shape[1]
         # The order of construction draws each network's initial weights from the seed.
         self.ctrl = control_policy(cfg, c_dim, env.sim.nu)
-        self.ctrl_critic = Critic(c_dim, cfg.critic_hidden)
+        scaled = cfg.ppo.normalize_value
+        self.ctrl_critic = Critic(c_dim, cfg.critic_hidden, scaled)
         self.retr = retrieval_policy(cfg, r_dim)
-        self.retr_critic = Critic(r_dim, cfg.retrieval_hidden or cfg.critic_hidden)
+        self.retr_critic = Critic(r_dim, cfg.retrieval_hidden or cfg.critic_hidden, scaled)
         disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
         self.disc = Discriminator(disc_in, cfg.disc.hidden)
         self.opt_ctrl = torch.optim.Adam(
@@ -359,6 +360,9 @@ class Trainer:
                 cfg.gamma,
                 cfg.lam,
             )
+            # The advantages used the statistics the values were predicted with; the targets
+            # of this update are scaled with these returns included.
+            critic.update_value_scale(flat(ret))
             batch = {
                 "obs": flat(roll[ok]),
                 "obs_critic": flat(roll[ok]),
