@@ -6,6 +6,7 @@ import asyncio
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -32,9 +33,14 @@ def _settings(**kw) -> ControllerSettings:
     return ControllerSettings(**{**base, **kw})
 
 
-@pytest.fixture(scope="module")
-def server():
-    with ThreadedController(_settings()) as proc:
+# Every test of a running server runs against both ways of stepping the characters: in the
+# serving process, and in a simulation process of their own (RACON_CONTROLLER_SIM_PROCESS).
+MODES = pytest.mark.parametrize("sim_process", [False, True], ids=["in-process", "sim-process"])
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["in-process", "sim-process"])
+def server(request):
+    with ThreadedController(_settings(sim_process=request.param)) as proc:
         yield proc
 
 
@@ -248,6 +254,52 @@ def test_database_switch_shows_at_the_next_retrieval(server):
 
 
 @pytest.mark.e2e
+def test_a_database_stored_at_run_time_reaches_the_simulation_process(tmp_path):
+    from racon.database import registry
+    from racon.retrieval.store import FileStore
+
+    store = FileStore(tmp_path / "store")
+    settings = _settings(
+        databases=["cartwheel"],
+        slots=2,
+        sim_process=True,
+        store_dir=tmp_path / "store",
+        registry_poll_s=0.2,
+    )
+    with ThreadedController(settings) as proc:
+
+        async def main():
+            async with ControllerClient(target(proc)) as client:
+                s = Stream(client, goal_request(database="cartwheel", speed_mps=1.0, goal_id=1))
+                try:
+                    await s.frames(1)
+                    s.send(database="zombie-late", speed_mps=1.0, goal_id=2)
+                    while not (r := await s.next()).HasField("error"):
+                        pass
+                    assert r.error.kind == pb.DRIVE_ERROR_KIND_UNKNOWN_DATABASE
+                    assert r.error.goal_id == 2
+                    # Followed by the simulation process; the serving one learns the name
+                    # from the next step's answer and accepts goals naming it.
+                    await asyncio.to_thread(store.put, "zombie-late", registry.load("zombie"))
+                    for _ in range(100):
+                        if "zombie-late" in (await client.status()).databases:
+                            break
+                        await asyncio.sleep(0.1)
+                    s.send(database="zombie-late", speed_mps=1.0, goal_id=3)
+                    for _ in range(90):
+                        r = await s.next()
+                        assert not r.HasField("error"), r.error.message
+                        if r.frame.reference.database == "zombie-late":
+                            break
+                    assert r.frame.goal.goal_id == 3 and r.frame.retrieved
+                finally:
+                    s.close()
+
+        run(main())
+    store.close()
+
+
+@pytest.mark.e2e
 def test_bad_goals_fail_only_their_own_stream(server):
     async def main():
         async with ControllerClient(target(server)) as client:
@@ -321,10 +373,14 @@ def test_full_controller_is_resource_exhausted_not_queued(server):
 
 
 @pytest.mark.e2e
-def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(checkpoint, tmp_path):
+@MODES
+def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(
+    checkpoint, tmp_path, sim_process
+):
     broken = tmp_path / "broken.safetensors"
     broken.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00not json")
-    with ThreadedController(_settings(databases=["cartwheel"], slots=2)) as proc:
+    settings = _settings(databases=["cartwheel"], slots=2, sim_process=sim_process)
+    with ThreadedController(settings) as proc:
 
         async def main():
             async with ControllerClient(target(proc)) as client:
@@ -369,11 +425,16 @@ def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(checkpoint, tm
 
 
 @pytest.mark.e2e
-def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp_path):
+@MODES
+def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp_path, sim_process):
     watched = tmp_path / "last.safetensors"
     shutil.copyfile(checkpoint, watched)
     settings = _settings(
-        databases=["cartwheel"], slots=1, checkpoint=watched, checkpoint_poll_s=0.05
+        databases=["cartwheel"],
+        slots=1,
+        checkpoint=watched,
+        checkpoint_poll_s=0.05,
+        sim_process=sim_process,
     )
     with ThreadedController(settings) as proc:
 
@@ -396,7 +457,8 @@ def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp
 
 
 @pytest.mark.e2e
-def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path):
+@MODES
+def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path, sim_process):
     port = free_port()
     env = {
         **os.environ,
@@ -405,6 +467,7 @@ def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path):
         "RACON_CONTROLLER_DATABASES": "cartwheel",
         "RACON_CONTROLLER_SLOTS": "2",
         "RACON_CONTROLLER_THREADS": "1",
+        "RACON_CONTROLLER_SIM_PROCESS": str(sim_process).lower(),
     }
     proc = subprocess.Popen(
         [sys.executable, "-c", "from racon.cli import app; app()", "controller", "serve"],
@@ -431,7 +494,12 @@ def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path):
 
         run(main())
         assert proc.wait(timeout=30) == 0
-        assert "NOT_SERVING" in proc.stderr.read()
+        log = proc.stderr.read()
+        assert "NOT_SERVING" in log
+        if sim_process:  # the simulation process ended with the server, none is left behind
+            pid = int(re.search(r"simulation process (\d+) ready", log).group(1))
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -562,6 +562,9 @@ def _bench_serve(
     step_lead: Annotated[
         bool, typer.Option(help="the controller starts steps early (its STEP_LEAD setting)")
     ] = True,
+    sim_process: Annotated[
+        bool, typer.Option(help="the characters step in a process of their own (SIM_PROCESS)")
+    ] = False,
     out: Annotated[Path, typer.Option(help="JSON summary")] = RESULTS / "serve.json",
 ) -> None:
     """N streams at 30 Hz: on-time share next to a bare 30 Hz loop; goal-to-frame latency."""
@@ -572,6 +575,7 @@ def _bench_serve(
         seconds=seconds,
         checkpoint=str(checkpoint) if checkpoint else None,
         step_lead=step_lead,
+        sim_process=sim_process,
     )
     write(result, out)
     typer.echo(json.dumps(result, indent=1))

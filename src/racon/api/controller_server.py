@@ -36,6 +36,7 @@ from racon.serving.hub import ControllerHub, file_stamp
 from racon.serving.metrics import ControllerMetrics
 from racon.serving.published import PolicyFeed
 from racon.serving.settings import ControllerSettings
+from racon.serving.sim_process import ProcessController
 
 log = logging.getLogger(__name__)
 
@@ -76,46 +77,73 @@ def load_databases(names: list[str]) -> dict:
 
 
 @dataclass
+class Simulation:
+    """What steps the characters: the controller, its retriever and the store follower."""
+
+    controller: Controller
+    retriever: object
+    retriever_description: str
+    follower: DatabaseFollower | None
+
+    def close(self) -> None:
+        if self.follower is not None:
+            self.follower.stop()
+        self.controller.close_all()
+        close = getattr(self.retriever, "close", None)
+        if close is not None:
+            close()
+
+
+def build_simulation(s: ControllerSettings) -> Simulation:
+    """The databases (search path, then what the store holds beyond them), the retriever,
+    the controller, and the store followed from here on. Blocking: it runs off the event
+    loop, or in the simulation process (``SIM_PROCESS``)."""
+    torch.set_num_threads(s.torch_threads)
+    databases = load_databases(s.databases)
+    retriever, description = connect_retriever(s, databases)
+    follower = None
+    if s.redis_url or s.store_dir:
+        prefix = {"prefix": s.redis_prefix} if s.redis_url else {}
+        store = open_store(s.redis_url, s.store_dir, **prefix)
+        log.info("following the database store: %s", store.describe())
+        follower = DatabaseFollower(store, retriever, s.registry_poll_s)
+        databases.update({db.name: db for db in follower.new_databases(databases)})
+    config = ControllerConfig(
+        slots=s.slots,
+        threads=s.threads,
+        max_speed_mps=s.max_speed_mps,
+        max_impulse_mps=s.max_impulse_mps,
+        seed=s.seed,
+    )
+    controller = Controller(databases, retriever, config)
+    if follower is not None:
+        follower.start(controller)
+    return Simulation(controller, retriever, description, follower)
+
+
+@dataclass
 class ControllerProcess:
     settings: ControllerSettings
     metrics: ControllerMetrics = field(default_factory=ControllerMetrics)
-    controller: Controller | None = None
+    controller: Controller | ProcessController | None = None
     hub: ControllerHub | None = None
     grpc: GrpcServer | None = None
     port: int = 0
     metrics_port: int = 0
     retriever_description: str = ""
-    follower: DatabaseFollower | None = None
     feed: PolicyFeed | None = None
-    _retriever: object = None
+    _simulation: Simulation | None = None
     _http: object = None
 
     async def start(self) -> ControllerProcess:
         s = self.settings
-        torch.set_num_threads(s.torch_threads)
-        databases = await asyncio.to_thread(load_databases, s.databases)
-        self._retriever, self.retriever_description = await asyncio.to_thread(
-            connect_retriever, s, databases
-        )
-        if s.redis_url or s.store_dir:
-            store = await asyncio.to_thread(
-                open_store,
-                s.redis_url,
-                s.store_dir,
-                **({"prefix": s.redis_prefix} if s.redis_url else {}),
-            )
-            log.info("following the database store: %s", store.describe())
-            self.follower = DatabaseFollower(store, self._retriever, s.registry_poll_s)
-            stored = await asyncio.to_thread(self.follower.new_databases, databases)
-            databases.update({db.name: db for db in stored})
-        config = ControllerConfig(
-            slots=s.slots,
-            threads=s.threads,
-            max_speed_mps=s.max_speed_mps,
-            max_impulse_mps=s.max_impulse_mps,
-            seed=s.seed,
-        )
-        self.controller = await asyncio.to_thread(Controller, databases, self._retriever, config)
+        if s.sim_process:
+            self.controller = await asyncio.to_thread(ProcessController, s, build_simulation)
+            self.retriever_description = self.controller.retriever_description
+        else:
+            self._simulation = await asyncio.to_thread(build_simulation, s)
+            self.controller = self._simulation.controller
+            self.retriever_description = self._simulation.retriever_description
         self.hub = ControllerHub(
             self.controller, self.metrics, s.first_goal_timeout_s, step_lead=s.step_lead
         )
@@ -134,8 +162,6 @@ class ControllerProcess:
                 PolicyFeed, s.redis_url, s.policy_run, s.policy_prefix
             )
             await self.hub.follow_published(self.feed, s.registry_poll_s)
-        if self.follower is not None:
-            self.follower.start(self.controller)
         service = ControllerService(self.hub, self.retriever_description)
         self.grpc = await start_grpc_server(
             [(controller_pb2_grpc.add_ControllerServiceServicer_to_server, service)],
@@ -154,11 +180,13 @@ class ControllerProcess:
         await self.hub.start()
         await self.grpc.set_serving(True)
         log.info(
-            "controller serving %s (%s mode, %d slots, retriever %s): gRPC %s:%d, metrics %s",
+            "controller serving %s (%s mode, %d slots, retriever %s, simulation %s): "
+            "gRPC %s:%d, metrics %s",
             ", ".join(self.controller.database_names),
             self.controller.mode,
             s.slots,
             self.retriever_description,
+            "in its own process" if s.sim_process else "in this process",
             s.host,
             self.port,
             f"http://{s.host}:{self.metrics_port}/metrics" if self._http else "off",
@@ -170,8 +198,6 @@ class ControllerProcess:
             await self.grpc.set_serving(False)
         if self.hub is not None:
             await self.hub.stop()  # streams end with OK here
-        if self.follower is not None:
-            await asyncio.to_thread(self.follower.stop)
         if self.feed is not None:
             self.feed.close()
         if self.grpc is not None:
@@ -179,11 +205,10 @@ class ControllerProcess:
         if self._http is not None:
             self._http.shutdown()
             self._http.server_close()
-        if self.controller is not None:
-            self.controller.close_all()
-        close = getattr(self._retriever, "close", None)
-        if close is not None:
-            close()
+        if self._simulation is not None:
+            await asyncio.to_thread(self._simulation.close)
+        elif self.controller is not None:
+            await asyncio.to_thread(self.controller.close_all)
 
     async def serve_forever(self) -> None:
         await serve_until_signal(self, log, "stopping: NOT_SERVING, ending streams")

@@ -306,6 +306,7 @@ def bench_serve(
     checkpoint: str | None = None,
     goal_every_s: float = 1.0,
     step_lead: bool = True,
+    sim_process: bool = False,
 ) -> dict:
     port, metrics_port = free_port(), free_port()
     env = {
@@ -316,6 +317,7 @@ def bench_serve(
         "RACON_CONTROLLER_DATABASES": ",".join(databases),
         "RACON_CONTROLLER_LOG_LEVEL": "WARNING",
         "RACON_CONTROLLER_STEP_LEAD": str(step_lead).lower(),
+        "RACON_CONTROLLER_SIM_PROCESS": str(sim_process).lower(),
     }
     if checkpoint:
         env["RACON_CONTROLLER_CHECKPOINT"] = str(checkpoint)
@@ -375,6 +377,7 @@ def bench_serve(
         "warmup_s": warmup_s,
         "mode": "physics" if checkpoint else "kinematic",
         "step_lead": step_lead,
+        "sim_process": sim_process,
         "databases": list(databases),
         "client": {
             "frames_received": received,

@@ -45,7 +45,7 @@ from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
 from racon.rl.checkpoint import ENV_FIELDS, Policy, PolicyLoadError, load_policy
 from racon.serving.goals import Goal, GoalInput, GoalLimits, resolve
 from racon.serving.modes import KINEMATIC, PHYSICS
-from racon.serving.session import Frame, ReferenceView, Session
+from racon.serving.session import Frame, FrameColumns, Session
 from racon.sim.humanoid import layout
 
 
@@ -97,6 +97,7 @@ class _Catalogue:
 @dataclass(frozen=True)
 class TickResult:
     frames: list[tuple[Session, Frame]]
+    columns: FrameColumns | None  # the same frames by column (None: no sessions)
     tick: int
     mode: str
     active: int
@@ -191,15 +192,21 @@ class Controller:
     def open(self, inp: GoalInput) -> Session:
         """A session for a first goal (GoalError if it is bad); it starts at the next step."""
         goal, impulse = resolve(inp, None, self.limits)
+        session = self.open_session(uuid.uuid4().hex[:12], goal)
+        if impulse is not None:
+            session.push(impulse)
+        return session
+
+    def open_session(self, session_id: str, goal: Goal) -> Session:
+        """A session for a goal already resolved (by :meth:`open`, or by the process that
+        drives this controller from another one); it starts at the next step."""
         with self._lock:
             if self._shutting_down:
                 raise ShuttingDown("the controller is shutting down")
             if not self._free:
                 raise NoFreeSlot(f"all {self.capacity} character slots are taken")
-            session = Session(uuid.uuid4().hex[:12], self._free.pop(), goal, self.limits)
+            session = Session(session_id, self._free.pop(), goal, self.limits)
             self._opening.append(session)
-        if impulse is not None:
-            session.push(impulse)
         return session
 
     def close(self, session: Session) -> None:
@@ -452,7 +459,7 @@ class Controller:
             ref_qpos, ref_qvel, _ = env.reference_state(0, idx)
             sim.reset(idx, ref_qpos, ref_qvel)
 
-        frames = self._frames(
+        columns, frames = self._frames(
             idx,
             sessions,
             goals,
@@ -466,6 +473,7 @@ class Controller:
         )
         result = TickResult(
             frames=frames,
+            columns=columns,
             tick=self.tick_count,
             mode=mode,
             active=int(idx.size),
@@ -481,7 +489,7 @@ class Controller:
         self, idx, sessions, goals, mode, policy, fell, retrieved, ref_qpos, sched_mono, sched_unix
     ):
         if idx.size == 0:
-            return []
+            return None, []
         env, sim = self.env, self.env.sim
         qpos, qvel, body = sim.qpos[idx], sim.qvel[idx], sim.body_pos[idx].copy()
         heading = quat.yaw(qpos[:, 3:7]).tolist()
@@ -496,32 +504,22 @@ class Controller:
         version = policy.version if policy is not None else KINEMATIC
         generation = policy.generation if policy is not None else 0
         tick, hz = self.tick_count, self.control_hz
-        return [
-            (
-                s,
-                Frame(
-                    session_id=s.id,
-                    tick=tick,
-                    sim_time_s=(tick - s.start_tick + 1) / hz,
-                    scheduled_unix_s=sched_unix,
-                    scheduled_monotonic_s=sched_mono,
-                    mode=mode,
-                    policy_version=version,
-                    policy_generation=generation,
-                    qpos=qpos[k],
-                    qvel=qvel[k],
-                    body_pos=body[k],
-                    heading_rad=heading[k],
-                    speed_mps=speed[k],
-                    reference=ReferenceView(ref_db[k], clip[k], in_clip[k], ref_qpos[k]),
-                    retrieved=was_retrieved[k],
-                    weights=weights[k],
-                    goal=goals[k],
-                    respawned=respawned[k],
-                ),
-            )
-            for k, s in enumerate(sessions)
-        ]
+        columns = FrameColumns(
+            step=(tick, sched_unix, sched_mono, mode, version, generation),
+            sim_time_s=[(tick - s.start_tick + 1) / hz for s in sessions],
+            qpos=qpos,
+            qvel=qvel,
+            body_pos=body,
+            heading_rad=heading,
+            speed_mps=speed,
+            reference=list(zip(ref_db, clip, in_clip, strict=True)),
+            ref_qpos=ref_qpos,
+            retrieved=was_retrieved,
+            weights=weights,
+            respawned=respawned,
+        )
+        frames = columns.frames([s.id for s in sessions], goals)
+        return columns, list(zip(sessions, frames, strict=True))
 
     # --- status --------------------------------------------------------------------------
 

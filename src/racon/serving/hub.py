@@ -104,6 +104,7 @@ class ControllerHub:
         m, period = self.metrics, self.period_s
         unix_offset = time.time() - time.monotonic()
         due = time.monotonic()
+        failure = ""
         while not self._stopped:
             start = due - step_lead(self._recent_step_s, period) if self.step_lead else due
             delay = start - time.monotonic()
@@ -114,9 +115,12 @@ class ControllerHub:
                 result = await loop.run_in_executor(
                     self._executor, self.controller.tick, due, due + unix_offset
                 )
-            except Exception:
-                log.exception("control step failed")
+            except Exception as exc:
+                if str(exc) != failure:  # a lasting failure is logged once, not 30 times a second
+                    log.exception("control step failed")
+                failure = str(exc)
             else:
+                failure = ""
                 self._recent_step_s.append(result.step_s)
                 self._publish(result)
             due += period

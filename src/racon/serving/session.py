@@ -57,6 +57,53 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class FrameColumns:
+    """One step's frames by column, in the order of the sessions stepped. The controller
+    builds the frames from them; the simulation process sends them instead of the frames,
+    since a few arrays pickle in microseconds where 100 frame objects take milliseconds."""
+
+    step: tuple  # (tick, scheduled unix s, scheduled monotonic s, mode, policy version, generation)
+    sim_time_s: list[float]
+    qpos: np.ndarray  # (S, 35)
+    qvel: np.ndarray  # (S, 34)
+    body_pos: np.ndarray  # (S, 15, 3)
+    heading_rad: list[float]
+    speed_mps: list[float]
+    reference: list[tuple[str, int, int]]  # database, clip id, frame in the clip
+    ref_qpos: np.ndarray  # (S, 35)
+    retrieved: list[bool]
+    weights: np.ndarray  # (S, 24)
+    respawned: list[bool]
+
+    def frames(self, session_ids: list[str], goals: list[Goal]) -> list[Frame]:
+        """The frames, given each session's id and the goal it followed in this step."""
+        tick, unix_s, mono_s, mode, version, generation = self.step
+        return [
+            Frame(
+                session_id=sid,
+                tick=tick,
+                sim_time_s=self.sim_time_s[k],
+                scheduled_unix_s=unix_s,
+                scheduled_monotonic_s=mono_s,
+                mode=mode,
+                policy_version=version,
+                policy_generation=generation,
+                qpos=self.qpos[k],
+                qvel=self.qvel[k],
+                body_pos=self.body_pos[k],
+                heading_rad=self.heading_rad[k],
+                speed_mps=self.speed_mps[k],
+                reference=ReferenceView(*self.reference[k], self.ref_qpos[k]),
+                retrieved=self.retrieved[k],
+                weights=self.weights[k],
+                goal=goals[k],
+                respawned=self.respawned[k],
+            )
+            for k, sid in enumerate(session_ids)
+        ]
+
+
+@dataclass(frozen=True)
 class ErrorEvent:
     """A refused goal, sent on its own stream only."""
 

@@ -65,6 +65,9 @@ class ControllerSettings(BaseSettings):
     max_impulse_mps: float = Field(3.0, ge=0, le=20, description="longest push, m/s")
     first_goal_timeout_s: float = Field(10.0, gt=0, description="wait for a stream's first goal")
     step_lead: bool = Field(True, description="start each step early, so frames are ready when due")
+    sim_process: bool = Field(
+        False, description="step the characters in a process of their own (no shared GIL)"
+    )
     seed: int = 0
     log_level: str = Field("INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
 
