@@ -8,6 +8,10 @@ clock, listen; health turns SERVING once all of that is done. Then the store and
 registry are followed while the controller runs. SIGTERM or SIGINT:
 health turns NOT_SERVING, no new sessions, the clock stops, every stream ends with OK,
 then the server stops.
+
+With ``SIM_PROCESS`` the databases, the retriever, the store follower and the controller
+are built and stepped in a simulation process of their own (``racon.serving.sim_process``),
+and this process keeps the clock, the sessions and gRPC.
 """
 
 from __future__ import annotations

@@ -21,8 +21,9 @@ The simulation process builds what it steps with the builder it is given (the se
 registered at run time are followed there; the serving process learns the new names (and
 accepts goals naming them) from the first step's answer after they were added.
 
-Messages are pickled Python objects between the two processes of one service: frames,
-goals and status, never anything a client sent as bytes.
+Messages are pickled Python objects between the two processes of one service: goals,
+frames by column (``FrameColumns``), status, checkpoint paths and published policy bytes
+(which only the safetensors loader reads). Nothing a client sent is unpickled.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ START_TIMEOUT_S = 300.0  # databases, indices and torch load in the new process 
 
 
 class SimulationLost(RuntimeError):
-    """The simulation process ended or answered with an error."""
+    """The simulation process ended: no more steps."""
 
 
 @dataclass(frozen=True)
@@ -281,8 +282,8 @@ class ProcessController:
         except (EOFError, OSError) as exc:
             self._lose(f"the simulation process ended ({type(exc).__name__})")
             raise SimulationLost(self._lost) from None
-        if kind != "ok":
-            raise SimulationLost(f"the simulation step failed: {answer}")
+        if kind != "ok":  # this step only: the next one is tried as in one process
+            raise RuntimeError(f"the simulation step failed: {answer}")
         self._status = answer["status"]
         ids, columns = answer["ids"], answer["columns"]
         frames = columns.frames(ids, [goals[sid] for sid in ids]) if ids else []
