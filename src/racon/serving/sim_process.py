@@ -100,6 +100,7 @@ def run_simulation(build, settings, steps, control) -> None:
 def _step_loop(ctl, steps) -> None:
     sessions: dict[str, Session] = {}
     waiting: deque[str] = deque()  # opened in the serving process, no free slot here yet
+    held: dict[str, list] = {}  # pushes for waiting sessions, applied when they open
     limits = ctl.limits
     while True:
         try:
@@ -112,10 +113,13 @@ def _step_loop(ctl, steps) -> None:
         for sid in closed:
             if sid in waiting:
                 waiting.remove(sid)
+                held.pop(sid, None)
             elif sid in sessions:
                 ctl.close(sessions.pop(sid))
         waiting.extend(opened)
         # A slot closed this step is free only after the step, so an open may wait one.
+        for sid, dv in impulses.items():
+            held.setdefault(sid, []).append(dv)
         while waiting:
             try:
                 sessions[waiting[0]] = ctl.open_session(waiting[0], goals[waiting[0]])
@@ -124,9 +128,8 @@ def _step_loop(ctl, steps) -> None:
             waiting.popleft()
         for sid, session in sessions.items():
             session.goal = goals[sid]
-        for sid, dv in impulses.items():
-            if sid in sessions:
-                sessions[sid].push(dv)
+            for dv in held.pop(sid, ()):
+                session.push(dv)
         try:
             result = ctl.tick(due, due_unix)
         except Exception as exc:
