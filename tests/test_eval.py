@@ -35,6 +35,18 @@ def test_error_after_steps_measures_time_since_change():
     np.testing.assert_allclose(err, [1.0, 0.5, 0.0])
 
 
+def test_steps_since_goal_change_counts_from_the_last_speed_or_turn():
+    speed = np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0]])
+    direction = np.zeros((4, 3))
+    direction[3:, 0] = 1.0  # episode 0 turns at step 3, episode 1 speeds up at step 1
+    at = np.array([3, 3, -1])  # episode 2 never fell
+    np.testing.assert_array_equal(metrics.steps_since_goal_change(speed, direction, at), [0, 2])
+    # Before any change, the count runs from the course's start.
+    np.testing.assert_array_equal(
+        metrics.steps_since_goal_change(speed, direction, np.array([2, -1, 2])), [2, 2]
+    )
+
+
 def test_speed_steps_course_is_seeded_and_in_range():
     a = speed_steps(5, seconds=20, seed=1)
     b = speed_steps(5, seconds=20, seed=1)

@@ -55,3 +55,22 @@ def error_after_steps(
                 count[k] += 1
     with np.errstate(invalid="ignore"):
         return total / count
+
+
+def steps_since_goal_change(
+    commanded_speed: np.ndarray, commanded_direction: np.ndarray, at: np.ndarray
+) -> np.ndarray:
+    """For each episode ``n`` with ``at[n] >= 0`` (a step, e.g. of its fall): the steps since
+    its commanded speed or direction last changed, the course's start counting as a change.
+    (T, E) commands, at (E,) -> (K,) in episode order. Falls cluster after goal changes
+    when the character cannot follow the reference that a new goal retrieves."""
+    changed = np.zeros(commanded_speed.shape, dtype=bool)
+    changed[0] = True
+    changed[1:] = (np.diff(commanded_speed, axis=0) != 0) | (
+        np.diff(commanded_direction, axis=0) != 0
+    )
+    out = []
+    for n in np.flatnonzero(at >= 0):
+        last = np.flatnonzero(changed[: at[n] + 1, n])[-1]
+        out.append(at[n] - last)
+    return np.array(out, dtype=np.int64)

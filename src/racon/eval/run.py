@@ -229,6 +229,11 @@ def score(
             ]
         ],
     }
+    # When the falls came: seconds after the last goal change (the start counts as one).
+    result["falls_s_after_goal_change"] = [
+        round(k / 30.0, 2)
+        for k in metrics.steps_since_goal_change(course.speed, course.direction, rec.fell_at)
+    ]
     dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
     for seg, (_, lo, hi) in zip(dist["segments"], segments(course.database), strict=True):
         at_start = rec.alive[lo]
