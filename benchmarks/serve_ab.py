@@ -7,7 +7,10 @@ process changes between the variants:
   example ``git worktree add /tmp/old COMMIT``), put first on the server's PYTHONPATH;
 - ``this_checkout``: this checkout's server as configured by default;
 - ``this_checkout_sim_process`` (with ``--sim-process``): the same with the characters
-  stepped in a process of their own (``RACON_CONTROLLER_SIM_PROCESS``).
+  stepped in a process of their own (``RACON_CONTROLLER_SIM_PROCESS``);
+- ``this_checkout_sim_process_threadsN`` (with ``--sim-process-threads N``): that, with N
+  MuJoCo threads (``RACON_CONTROLLER_THREADS``) where the default is 2. On two cores, one
+  thread leaves the other core to the serving process's event loop.
 
 A noisy machine then hurts every variant alike, and the rounds show how much it moved.
 
@@ -53,37 +56,49 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline-src", type=Path, default=None)
     ap.add_argument("--sim-process", action="store_true", help="add the sim-process variant")
+    ap.add_argument(
+        "--sim-process-threads", type=int, default=None, help="add it with this many threads"
+    )
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--streams", type=int, default=100)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--checkpoint", default=None, help="physics mode with it")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/serve_ab.json"))
     args = ap.parse_args()
-    variants: dict[str, tuple[Path, bool]] = {}  # name: (server's src, sim_process)
+    # name: (server's src, sim_process, MuJoCo threads or None for the default)
+    variants: dict[str, tuple[Path, bool, int | None]] = {}
     if args.baseline_src is not None:
         if not (args.baseline_src / "racon").is_dir():
             raise SystemExit(f"{args.baseline_src} holds no racon package")
-        variants["baseline"] = (args.baseline_src.resolve(), False)
-    variants["this_checkout"] = (HERE, False)
+        variants["baseline"] = (args.baseline_src.resolve(), False, None)
+    variants["this_checkout"] = (HERE, False, None)
     if args.sim_process:
-        variants["this_checkout_sim_process"] = (HERE, True)
+        variants["this_checkout_sim_process"] = (HERE, True, None)
+    if args.sim_process_threads is not None:
+        name = f"this_checkout_sim_process_threads{args.sim_process_threads}"
+        variants[name] = (HERE, True, args.sim_process_threads)
     runs: dict[str, list[dict]] = {name: [] for name in variants}
-    before = os.environ.get("PYTHONPATH")
+    before = {k: os.environ.get(k) for k in ("PYTHONPATH", "RACON_CONTROLLER_THREADS")}
     try:
         for r in range(args.rounds):
-            for name, (src, sim_process) in variants.items():
+            for name, (src, sim_process, threads) in variants.items():
                 # bench_serve starts the server with this process's environment.
                 os.environ["PYTHONPATH"] = str(src)
+                if threads is None:
+                    os.environ.pop("RACON_CONTROLLER_THREADS", None)
+                else:
+                    os.environ["RACON_CONTROLLER_THREADS"] = str(threads)
                 run = bench_serve(
                     args.streams, args.seconds, checkpoint=args.checkpoint, sim_process=sim_process
                 )
                 runs[name].append(summary(run))
                 print(r, name, json.dumps(runs[name][-1]), flush=True)
     finally:
-        if before is None:
-            os.environ.pop("PYTHONPATH", None)
-        else:
-            os.environ["PYTHONPATH"] = before
+        for key, value in before.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
     write(
         {
             "benchmark": "serve_ab",
@@ -91,7 +106,7 @@ def main() -> None:
             "seconds_measured": args.seconds,
             "mode": "physics" if args.checkpoint else "kinematic",
             "order": "alternating, in the order of the variants, each round",
-            "commits": {name: commit_of(src) for name, (src, _) in variants.items()},
+            "commits": {name: commit_of(src) for name, (src, _, _) in variants.items()},
             "runs": runs,
             "machine": run["machine"],
             "date": run["date"],

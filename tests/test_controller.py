@@ -426,6 +426,50 @@ def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(
 
 @pytest.mark.e2e
 @MODES
+def test_pushes_reach_the_character_from_the_first_goal_and_mid_stream(checkpoint, sim_process):
+    # An upward push: a zombie walk's pelvis never rises at 1.5 m/s by itself, and over two
+    # frames gravity takes only about 0.65 m/s of the 3 m/s push away.
+    up = (0.0, 0.0, 3.0)
+
+    def rising(frames) -> float:
+        return max(f.root_velocity_mps[2] for f in frames)
+
+    settings = _settings(databases=["zombie"], slots=2, sim_process=sim_process)
+    with ThreadedController(settings) as proc:
+
+        async def main():
+            async with ControllerClient(target(proc)) as client:
+                await client.load_policy(str(checkpoint))  # pushes act in physics mode only
+                plain = Stream(
+                    client, goal_request(database="zombie", direction_rad=0.0, speed_mps=1.0)
+                )
+                # Opened with a push: in sim-process mode the push travels with the open, before
+                # the session exists in the simulation process.
+                pushed = Stream(
+                    client,
+                    goal_request(
+                        database="zombie", direction_rad=0.0, speed_mps=1.0, impulse_mps=up
+                    ),
+                )
+                try:
+                    calm = await plain.frames(10)
+                    assert calm[0].mode == pb.CONTROL_MODE_PHYSICS
+                    assert rising(calm) < 1.5
+                    assert rising(await pushed.frames(2)) > 1.5
+                    plain.send(direction_rad=0.0, speed_mps=1.0, impulse_mps=up, goal_id=2)
+                    frame = (await plain.frames(1))[0]
+                    while frame.goal.goal_id != 2:  # frames of before the push, in flight
+                        frame = (await plain.frames(1))[0]
+                    assert rising([frame, *await plain.frames(1)]) > 1.5
+                finally:
+                    plain.close()
+                    pushed.close()
+
+        run(main())
+
+
+@pytest.mark.e2e
+@MODES
 def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp_path, sim_process):
     watched = tmp_path / "last.safetensors"
     shutil.copyfile(checkpoint, watched)
