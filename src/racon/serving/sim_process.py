@@ -117,9 +117,10 @@ def _step_loop(ctl, steps) -> None:
             elif sid in sessions:
                 ctl.close(sessions.pop(sid))
         waiting.extend(opened)
-        # A slot closed this step is free only after the step, so an open may wait one.
         for sid, dv in impulses.items():
-            held.setdefault(sid, []).append(dv)
+            if sid in sessions or sid in waiting:  # none kept for a session closed meanwhile
+                held.setdefault(sid, []).append(dv)
+        # A slot closed this step is free only after the step, so an open may wait one.
         while waiting:
             try:
                 sessions[waiting[0]] = ctl.open_session(waiting[0], goals[waiting[0]])
