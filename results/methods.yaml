@@ -7,7 +7,7 @@ methods:
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
     paper: {trate: 0.44, len: 99.69}
-    note: "iteration 1,920 of the first run, trained with an earlier goal mix; it does not meet the trained-model targets yet (docs/training.md). The one-budget comparison and Fig. 7 use racon_v3 instead, the committed config trained from scratch (its snapshots and curve)"
+    note: "the 90-minute snapshot of racon_e2 (session 8: 2 PPO epochs, value normalisation, a smaller retrieval policy, the config shipped since), trained from scratch; it does not meet the trained-model targets yet (docs/training.md). The one-budget comparison and Fig. 7 use racon_v3 instead, the earlier config that the ablations share (its snapshots and curve)"
     curves: curves/racon_v3
     training_curve: benchmarks/results/training_racon_v3_metrics.csv
   - name: fixed_retriever

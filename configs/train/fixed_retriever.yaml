@@ -1,5 +1,6 @@
-# Ablation (paper Table 2, "w/o learnable retriever"): the shipped RACon config with the
-# hand-set feature weights of the motion-matching baseline, a retrieval after every 10
+# Ablation (paper Table 2, "w/o learnable retriever"): RACon's config as racon_v3 ran it
+# (4 PPO epochs, raw returns; the shipped config has changed since, docs/training.md) with
+# the hand-set feature weights of the motion-matching baseline, a retrieval after every 10
 # steps without one (every 11th step).
 name: fixed_retriever
 env:

@@ -1,7 +1,7 @@
 # The paper's sizes (section 3.2): every network a three-layer MLP of hidden sizes
-# [1024, 512] (discriminator included), Adam at 5e-5, gamma 0.97. Otherwise the shipped
-# RACon config; the shipped one uses [512, 256] and 3e-4 because they learn faster per
-# second on 2 CPU cores (docs/training.md gives the throughput of both).
+# [1024, 512] (discriminator included), Adam at 5e-5, gamma 0.97. Otherwise RACon's config
+# as racon_v3 ran it (4 PPO epochs); the shipped one uses [512, 256] and 3e-4 because they
+# learn faster per second on 2 CPU cores (docs/training.md gives the throughput of both).
 name: paper
 env:
   num_envs: 256

@@ -1,5 +1,7 @@
-# Ablation (paper Table 2, "w/o RA discriminator", Fig. 7): the shipped RACon config with a
-# plain state-transition discriminator on (s_t, s_t+1) instead of (s_t, s_t+1, s~_t+2).
+# Ablation (paper Table 2, "w/o RA discriminator", Fig. 7): RACon's config as racon_v3 ran
+# it (4 PPO epochs, raw returns, a [512, 256] retrieval policy; the shipped config has
+# changed since, docs/training.md) with a plain state-transition discriminator on
+# (s_t, s_t+1) instead of (s_t, s_t+1, s~_t+2).
 name: plain_disc
 env:
   num_envs: 256

@@ -1,5 +1,8 @@
 # The shipped RACon config: both policies and the retrieval-augmented discriminator,
 # trained jointly; databases alternate at random (locomotion 80 %, cartwheel 20 %).
+# Since session 8 it is racon_e2's (docs/training.md): 2 PPO epochs instead of 4, value
+# normalisation and a smaller retrieval policy. Per sample it learns about as fast as the
+# earlier config, and it collects 1.3-2.5x the samples in the same 2 h.
 name: racon
 env:
   num_envs: 256
@@ -16,3 +19,7 @@ snapshot_every_s: 900  # weights kept every 15 min of training: evaluations alon
 gamma: 0.97
 policy_hidden: [512, 256]
 critic_hidden: [512, 256]
+retrieval_hidden: [256, 128]  # the retrieval policy's action is 24 weights and a flag
+ppo:
+  epochs: 2  # the update was 77 % of an iteration with 4
+  normalize_value: true  # keeps the critic's loss from spiking late in a run (racon_vn)
