@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from racon.api.v1 import controller_pb2 as pb
 from racon.cli import app
 from racon.eval.remote import recording
+from racon.rl.checkpoint import load_policy
 from racon.sim.humanoid import layout
 
 SHIPPED = "models/racon/last.safetensors"
@@ -72,7 +73,7 @@ def test_eval_plugs_zombie_in_through_post_databases(tmp_path):
     assert [s["database"] for s in report["segments"]] == ["locomotion", "zombie", "locomotion"]
     assert report["episodes"] == 2 and 0.0 <= report["trate"] <= 1.0
     assert report["mve_mps"] is not None and report["mve_reference_mps"] is None
-    assert report["policy_version"].startswith("racon@")
+    assert report["policy_version"] == load_policy(SHIPPED).version  # the physics policy served
 
 
 @pytest.mark.parametrize(
