@@ -1,8 +1,8 @@
 # The shipped RACon config: both policies and the retrieval-augmented discriminator,
 # trained jointly; databases alternate at random (locomotion 80 %, cartwheel 20 %).
 # Since session 8 it is racon_e2's (docs/training.md): 2 PPO epochs instead of 4, value
-# normalisation and a smaller retrieval policy. Per sample it learns about as fast as the
-# earlier config, and it collects 1.3-2.5x the samples in the same 2 h.
+# normalisation and a smaller retrieval policy. It learns a little more slowly per sample
+# at first and is level by 15 M samples, and 2 epochs give 1.27x the samples/s of 4.
 name: racon
 env:
   num_envs: 256
