@@ -10,7 +10,10 @@ process changes between the variants:
   stepped in a process of their own (``RACON_CONTROLLER_SIM_PROCESS``);
 - ``this_checkout_sim_process_threadsN`` (with ``--sim-process-threads N``): that, with N
   MuJoCo threads (``RACON_CONTROLLER_THREADS``) where the default is 2. On two cores, one
-  thread leaves the other core to the serving process's event loop.
+  thread leaves the other core to the serving process's event loop;
+- ``this_checkout_gc_freeze`` (with ``--gc-freeze``): this checkout's server with what its
+  start-up left alive frozen out of the garbage collector's reach
+  (``RACON_CONTROLLER_GC_FREEZE``).
 
 A noisy machine then hurts every variant alike, and the rounds show how much it moved.
 
@@ -49,6 +52,7 @@ def summary(run: dict) -> dict:
         "mean_step_ms": run["server"]["mean_step_ms"],
         "ticks_skipped": run["server"]["ticks_skipped"],
         "bare_loop_within_one_period": run["bare_30hz_loop"]["share_within_one_period"],
+        "gc_pauses": run["server"].get("gc_pauses"),
     }
 
 
@@ -59,29 +63,32 @@ def main() -> None:
     ap.add_argument(
         "--sim-process-threads", type=int, default=None, help="add it with this many threads"
     )
+    ap.add_argument("--gc-freeze", action="store_true", help="add the gc-freeze variant")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--streams", type=int, default=100)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--checkpoint", default=None, help="physics mode with it")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/serve_ab.json"))
     args = ap.parse_args()
-    # name: (server's src, sim_process, MuJoCo threads or None for the default)
-    variants: dict[str, tuple[Path, bool, int | None]] = {}
+    # name: (server's src, sim_process, MuJoCo threads or None for the default, gc_freeze)
+    variants: dict[str, tuple[Path, bool, int | None, bool]] = {}
     if args.baseline_src is not None:
         if not (args.baseline_src / "racon").is_dir():
             raise SystemExit(f"{args.baseline_src} holds no racon package")
-        variants["baseline"] = (args.baseline_src.resolve(), False, None)
-    variants["this_checkout"] = (HERE, False, None)
+        variants["baseline"] = (args.baseline_src.resolve(), False, None, False)
+    variants["this_checkout"] = (HERE, False, None, False)
     if args.sim_process:
-        variants["this_checkout_sim_process"] = (HERE, True, None)
+        variants["this_checkout_sim_process"] = (HERE, True, None, False)
     if args.sim_process_threads is not None:
         name = f"this_checkout_sim_process_threads{args.sim_process_threads}"
-        variants[name] = (HERE, True, args.sim_process_threads)
+        variants[name] = (HERE, True, args.sim_process_threads, False)
+    if args.gc_freeze:
+        variants["this_checkout_gc_freeze"] = (HERE, False, None, True)
     runs: dict[str, list[dict]] = {name: [] for name in variants}
     before = {k: os.environ.get(k) for k in ("PYTHONPATH", "RACON_CONTROLLER_THREADS")}
     try:
         for r in range(args.rounds):
-            for name, (src, sim_process, threads) in variants.items():
+            for name, (src, sim_process, threads, gc_freeze) in variants.items():
                 # bench_serve starts the server with this process's environment.
                 os.environ["PYTHONPATH"] = str(src)
                 if threads is None:
@@ -89,7 +96,11 @@ def main() -> None:
                 else:
                     os.environ["RACON_CONTROLLER_THREADS"] = str(threads)
                 run = bench_serve(
-                    args.streams, args.seconds, checkpoint=args.checkpoint, sim_process=sim_process
+                    args.streams,
+                    args.seconds,
+                    checkpoint=args.checkpoint,
+                    sim_process=sim_process,
+                    gc_freeze=gc_freeze,
                 )
                 runs[name].append(summary(run))
                 print(r, name, json.dumps(runs[name][-1]), flush=True)
@@ -106,7 +117,7 @@ def main() -> None:
             "seconds_measured": args.seconds,
             "mode": "physics" if args.checkpoint else "kinematic",
             "order": "alternating, in the order of the variants, each round",
-            "commits": {name: commit_of(src) for name, (src, _, _) in variants.items()},
+            "commits": {name: commit_of(src) for name, (src, *_) in variants.items()},
             "runs": runs,
             "machine": run["machine"],
             "date": run["date"],

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import math
 import os
@@ -199,6 +200,23 @@ def test_goal_echo_concurrent_streams_and_kinematic_mode(server):
                     s.close()
 
     run(main())
+    # Streaming allocates: the youngest generation was collected, and the clock timed it.
+    collections = server.metrics.registry.get_sample_value(
+        "racon_controller_gc_pause_seconds_count", {"generation": "0"}
+    )
+    assert collections > 0
+
+
+def test_gc_freeze_freezes_what_start_up_left_alive():
+    gc.unfreeze()  # what the servers of earlier tests froze
+    try:
+        with ThreadedController(_settings(gc_freeze=False)):
+            assert gc.get_freeze_count() == 0
+        with ThreadedController(_settings(gc_freeze=True)) as proc:
+            assert gc.get_freeze_count() > 10_000  # torch, MuJoCo, gRPC, the databases
+            assert proc.controller.mode == "kinematic"
+    finally:
+        gc.unfreeze()
 
 
 def test_one_client_spreads_its_streams_over_several_controllers(server):

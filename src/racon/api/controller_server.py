@@ -28,6 +28,7 @@ from racon.api.v1 import controller_pb2_grpc
 from racon.database import registry
 from racon.database.clipdb import DatabaseError
 from racon.retrieval.store import open_store
+from racon.runtime.gc_pauses import GcPauseRecorder, freeze_survivors
 from racon.runtime.grpc_server import (
     GrpcServer,
     ThreadedProcess,
@@ -138,6 +139,7 @@ class ControllerProcess:
     feed: PolicyFeed | None = None
     _simulation: Simulation | None = None
     _http: object = None
+    _gc_pauses: GcPauseRecorder | None = None
 
     async def start(self) -> ControllerProcess:
         s = self.settings
@@ -148,8 +150,13 @@ class ControllerProcess:
             self._simulation = await asyncio.to_thread(build_simulation, s)
             self.controller = self._simulation.controller
             self.retriever_description = self._simulation.retriever_description
+        self._gc_pauses = GcPauseRecorder()
         self.hub = ControllerHub(
-            self.controller, self.metrics, s.first_goal_timeout_s, step_lead=s.step_lead
+            self.controller,
+            self.metrics,
+            s.first_goal_timeout_s,
+            step_lead=s.step_lead,
+            gc_pauses=self._gc_pauses,
         )
         if s.checkpoint is not None:
             # Stamped before loading: a file replaced during the load is loaded again.
@@ -181,6 +188,11 @@ class ControllerProcess:
                 s.metrics_port, s.host, registry=self.metrics.registry
             )
             self.metrics_port = self._http.server_address[1]
+        if s.gc_freeze:
+            frozen = freeze_survivors()
+            log.info("froze %d objects that start-up left alive", frozen)
+        # From here on: the pauses of serving, not the collections of start-up.
+        self._gc_pauses.install()
         await self.hub.start()
         await self.grpc.set_serving(True)
         log.info(
@@ -209,6 +221,8 @@ class ControllerProcess:
         if self._http is not None:
             self._http.shutdown()
             self._http.server_close()
+        if self._gc_pauses is not None:
+            self._gc_pauses.remove()
         if self._simulation is not None:
             await asyncio.to_thread(self._simulation.close)
         elif self.controller is not None:

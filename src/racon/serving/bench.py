@@ -212,6 +212,38 @@ def _metric(metrics_text: str, name: str) -> float:
     return 0.0
 
 
+def _gc_pauses(metrics_text: str) -> dict:
+    """Per generation: collections during the run, their summed and their longest-bucket
+    pause (the whole run, warm-up included)."""
+    name = "racon_controller_gc_pause_seconds"
+    out = {}
+    for g in range(3):
+        label = f'generation="{g}"'
+        count = sum_s = 0.0
+        longest_le = None
+        previous = 0.0
+        for line in metrics_text.splitlines():
+            if line.startswith(f"{name}_count{{{label}}}"):
+                count = float(line.split()[-1])
+            elif line.startswith(f"{name}_sum{{{label}}}"):
+                sum_s = float(line.split()[-1])
+            elif line.startswith(f"{name}_bucket{{{label},"):
+                value = float(line.split()[-1])
+                if value > previous:  # the first bucket that holds the run's longest pause
+                    longest_le = line.split('le="')[1].split('"')[0]
+                previous = value
+        out[str(g)] = {
+            "collections": int(count),
+            "total_ms": round(sum_s * 1e3, 3),
+            "longest_at_most_ms": None if longest_le is None else _bucket_ms(longest_le),
+        }
+    return out
+
+
+def _bucket_ms(le: str) -> float | str:
+    return "inf" if le == "+Inf" else round(float(le) * 1e3, 3)
+
+
 async def _drive_clients(
     target: str, streams: int, seconds: float, databases: list[str], goal_every_s: float
 ) -> dict:
@@ -307,7 +339,12 @@ def bench_serve(
     goal_every_s: float = 1.0,
     step_lead: bool = True,
     sim_process: bool = False,
+    gc_freeze: bool | None = None,
 ) -> dict:
+    if gc_freeze is None:  # the server's own default
+        from racon.serving.settings import ControllerSettings
+
+        gc_freeze = ControllerSettings.model_fields["gc_freeze"].default
     port, metrics_port = free_port(), free_port()
     env = {
         **os.environ,
@@ -318,6 +355,7 @@ def bench_serve(
         "RACON_CONTROLLER_LOG_LEVEL": "WARNING",
         "RACON_CONTROLLER_STEP_LEAD": str(step_lead).lower(),
         "RACON_CONTROLLER_SIM_PROCESS": str(sim_process).lower(),
+        "RACON_CONTROLLER_GC_FREEZE": str(gc_freeze).lower(),
     }
     if checkpoint:
         env["RACON_CONTROLLER_CHECKPOINT"] = str(checkpoint)
@@ -378,6 +416,7 @@ def bench_serve(
         "mode": "physics" if checkpoint else "kinematic",
         "step_lead": step_lead,
         "sim_process": sim_process,
+        "gc_freeze": gc_freeze,
         "databases": list(databases),
         "client": {
             "frames_received": received,
@@ -400,6 +439,7 @@ def bench_serve(
             ),
             "ticks_skipped": int(_metric(metrics_text, "racon_controller_ticks_skipped_total")),
             "retrievals": int(_metric(metrics_text, "racon_controller_retrievals_total")),
+            "gc_pauses": _gc_pauses(metrics_text),
         },
         "bare_30hz_loop": {
             "share_within_one_period": round(float((bare_late <= PERIOD_S).mean()), 4),

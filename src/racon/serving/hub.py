@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from racon.rl.checkpoint import Policy
+from racon.runtime.gc_pauses import GcPauseRecorder
 from racon.serving.controller import Controller, ShuttingDown
 from racon.serving.goals import GoalError, GoalInput
 from racon.serving.metrics import ControllerMetrics
@@ -61,8 +62,10 @@ class ControllerHub:
         metrics: ControllerMetrics | None = None,
         first_goal_timeout_s: float = 10.0,
         step_lead: bool = True,
+        gc_pauses: GcPauseRecorder | None = None,
     ) -> None:
         self.controller = controller
+        self.gc_pauses = gc_pauses
         self.step_lead = step_lead
         self.metrics = metrics or ControllerMetrics()
         self.first_goal_timeout_s = first_goal_timeout_s
@@ -144,6 +147,8 @@ class ControllerHub:
         if dropped:
             m.frames_dropped.inc(dropped)
         m.step_seconds.observe(result.step_s)
+        if self.gc_pauses is not None:
+            m.observe_gc_pauses(self.gc_pauses.drain())
         m.sessions.set(result.active)
         m.retrievals.inc(result.retrievals)
         m.falls.inc(result.falls)

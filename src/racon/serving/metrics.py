@@ -6,6 +6,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 PERIOD_S = 1.0 / 30.0
 _TIME_BUCKETS = (0.001, 0.002, 0.005, 0.01, 0.015, 0.02, 0.025, PERIOD_S, 0.05, 0.1, 0.25, 1.0)
+_GC_BUCKETS = (0.0001, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, PERIOD_S, 0.05, 0.1, 0.25)
 
 
 class ControllerMetrics:
@@ -65,3 +66,16 @@ class ControllerMetrics:
             "Policies loaded so far (0: kinematic)",
             registry=r,
         )
+        self.gc_pause_seconds = Histogram(
+            "racon_controller_gc_pause_seconds",
+            "Garbage-collector pauses of the serving process, by generation",
+            ["generation"],
+            buckets=_GC_BUCKETS,
+            registry=r,
+        )
+        # Made now, so that all three generations show in /metrics before their first pause.
+        self._gc_children = [self.gc_pause_seconds.labels(str(g)) for g in range(3)]
+
+    def observe_gc_pauses(self, pauses: list[tuple[int, float]]) -> None:
+        for generation, seconds in pauses:
+            self._gc_children[generation].observe(seconds)

@@ -68,6 +68,11 @@ class ControllerSettings(BaseSettings):
     sim_process: bool = Field(
         False, description="step the characters in a process of their own (no shared GIL)"
     )
+    gc_freeze: bool = Field(
+        True,
+        description="freeze what start-up left alive, so that the garbage collector's full "
+        "collections no longer walk it (they held the GIL for about 150 ms without it)",
+    )
     seed: int = 0
     log_level: str = Field("INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
 

@@ -37,6 +37,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from racon.rl.checkpoint import PolicyLoadError
+from racon.runtime.gc_pauses import freeze_survivors
 from racon.serving.controller import NoFreeSlot, ShuttingDown, TickResult
 from racon.serving.goals import GoalInput, GoalLimits, resolve
 from racon.serving.modes import KINEMATIC
@@ -76,6 +77,8 @@ def run_simulation(build, settings, steps, control) -> None:
         steps.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     ctl = simulation.controller
+    if settings.gc_freeze:  # as the serving process does (racon.api.controller_server)
+        freeze_survivors()
     steps.send(
         (
             "ready",
