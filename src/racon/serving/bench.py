@@ -213,8 +213,8 @@ def _metric(metrics_text: str, name: str) -> float:
 
 
 def _gc_pauses(metrics_text: str) -> dict:
-    """Per generation: collections during the run, their summed and their longest-bucket
-    pause (the whole run, warm-up included)."""
+    """Per generation: the collections since the server began serving (warm-up included),
+    their summed pause, and the bound of the histogram bucket that holds the longest."""
     name = "racon_controller_gc_pause_seconds"
     out = {}
     for g in range(3):
@@ -229,7 +229,7 @@ def _gc_pauses(metrics_text: str) -> dict:
                 sum_s = float(line.split()[-1])
             elif line.startswith(f"{name}_bucket{{{label},"):
                 value = float(line.split()[-1])
-                if value > previous:  # the first bucket that holds the run's longest pause
+                if value > previous:  # the count last rises at the longest pause's bucket
                     longest_le = line.split('le="')[1].split('"')[0]
                 previous = value
         out[str(g)] = {
