@@ -3,8 +3,10 @@
 import gc
 
 import pytest
+from prometheus_client import generate_latest
 
 from racon.runtime.gc_pauses import GcPauseRecorder, freeze_survivors
+from racon.serving.bench import gc_pause_summary
 from racon.serving.metrics import ControllerMetrics
 
 
@@ -44,6 +46,11 @@ def test_pauses_reach_the_histogram_by_generation():
     assert g2_sum == pytest.approx(0.034)
     bucket = {"generation": "2", "le": "0.005"}
     assert value("racon_controller_gc_pause_seconds_bucket", bucket) == 1
+    # What racon bench serve reads back from the /metrics text.
+    summary = gc_pause_summary(generate_latest(m.registry).decode())
+    assert summary["0"] == {"collections": 1, "total_ms": 0.2, "longest_at_most_ms": 0.5}
+    assert summary["1"] == {"collections": 0, "total_ms": 0.0, "longest_at_most_ms": None}
+    assert summary["2"] == {"collections": 2, "total_ms": 34.0, "longest_at_most_ms": 33.333}
 
 
 def test_freeze_moves_what_is_alive_out_of_the_collections_reach():

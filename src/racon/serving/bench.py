@@ -212,36 +212,32 @@ def _metric(metrics_text: str, name: str) -> float:
     return 0.0
 
 
-def _gc_pauses(metrics_text: str) -> dict:
+def gc_pause_summary(metrics_text: str) -> dict:
     """Per generation: the collections since the server began serving (warm-up included),
     their summed pause, and the bound of the histogram bucket that holds the longest."""
-    name = "racon_controller_gc_pause_seconds"
-    out = {}
-    for g in range(3):
-        label = f'generation="{g}"'
-        count = sum_s = 0.0
-        longest_le = None
-        previous = 0.0
-        for line in metrics_text.splitlines():
-            if line.startswith(f"{name}_count{{{label}}}"):
-                count = float(line.split()[-1])
-            elif line.startswith(f"{name}_sum{{{label}}}"):
-                sum_s = float(line.split()[-1])
-            elif line.startswith(f"{name}_bucket{{{label},"):
-                value = float(line.split()[-1])
-                if value > previous:  # the count last rises at the longest pause's bucket
-                    longest_le = line.split('le="')[1].split('"')[0]
-                previous = value
-        out[str(g)] = {
-            "collections": int(count),
-            "total_ms": round(sum_s * 1e3, 3),
-            "longest_at_most_ms": None if longest_le is None else _bucket_ms(longest_le),
-        }
+    from prometheus_client.parser import text_string_to_metric_families
+
+    out = {
+        str(g): {"collections": 0, "total_ms": 0.0, "longest_at_most_ms": None} for g in range(3)
+    }
+    highest: dict[str, float] = {}
+    for family in text_string_to_metric_families(metrics_text):
+        if family.name != "racon_controller_gc_pause_seconds":
+            continue
+        for sample in family.samples:  # buckets come in rising order of their bound
+            g = sample.labels.get("generation")
+            if g not in out:
+                continue
+            if sample.name.endswith("_count"):
+                out[g]["collections"] = int(sample.value)
+            elif sample.name.endswith("_sum"):
+                out[g]["total_ms"] = round(sample.value * 1e3, 3)
+            elif sample.name.endswith("_bucket") and sample.value > highest.get(g, 0.0):
+                # The cumulative count last rises at the longest pause's bucket.
+                highest[g] = sample.value
+                le = sample.labels["le"]
+                out[g]["longest_at_most_ms"] = "inf" if le == "+Inf" else round(float(le) * 1e3, 3)
     return out
-
-
-def _bucket_ms(le: str) -> float | str:
-    return "inf" if le == "+Inf" else round(float(le) * 1e3, 3)
 
 
 async def _drive_clients(
@@ -439,7 +435,7 @@ def bench_serve(
             ),
             "ticks_skipped": int(_metric(metrics_text, "racon_controller_ticks_skipped_total")),
             "retrievals": int(_metric(metrics_text, "racon_controller_retrievals_total")),
-            "gc_pauses": _gc_pauses(metrics_text),
+            "gc_pauses": gc_pause_summary(metrics_text),
         },
         "bare_30hz_loop": {
             "share_within_one_period": round(float((bare_late <= PERIOD_S).mean()), 4),
