@@ -52,7 +52,7 @@ def summary(run: dict) -> dict:
         "mean_step_ms": run["server"]["mean_step_ms"],
         "ticks_skipped": run["server"]["ticks_skipped"],
         "bare_loop_within_one_period": run["bare_30hz_loop"]["share_within_one_period"],
-        "gc_pauses": run["server"].get("gc_pauses"),
+        "gc_pauses": run["server"]["gc_pauses"],
     }
 
 

@@ -51,6 +51,8 @@ def test_pauses_reach_the_histogram_by_generation():
     assert summary["0"] == {"collections": 1, "total_ms": 0.2, "longest_at_most_ms": 0.5}
     assert summary["1"] == {"collections": 0, "total_ms": 0.0, "longest_at_most_ms": None}
     assert summary["2"] == {"collections": 2, "total_ms": 34.0, "longest_at_most_ms": 33.333}
+    # A server without the metric: not counted, rather than no collections.
+    assert gc_pause_summary("racon_controller_sessions 3.0\n") is None
 
 
 def test_freeze_moves_what_is_alive_out_of_the_collections_reach():

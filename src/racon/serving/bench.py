@@ -212,18 +212,25 @@ def _metric(metrics_text: str, name: str) -> float:
     return 0.0
 
 
-def gc_pause_summary(metrics_text: str) -> dict:
+def gc_pause_summary(metrics_text: str) -> dict | None:
     """Per generation: the collections since the server began serving (warm-up included),
-    their summed pause, and the bound of the histogram bucket that holds the longest."""
+    their summed pause, and the bound of the histogram bucket that holds the longest.
+    None for a server without the metric (an older checkout's, in serve_ab.py), whose
+    collections were not counted rather than zero."""
     from prometheus_client.parser import text_string_to_metric_families
 
     out = {
         str(g): {"collections": 0, "total_ms": 0.0, "longest_at_most_ms": None} for g in range(3)
     }
     highest: dict[str, float] = {}
-    for family in text_string_to_metric_families(metrics_text):
-        if family.name != "racon_controller_gc_pause_seconds":
-            continue
+    families = [
+        f
+        for f in text_string_to_metric_families(metrics_text)
+        if f.name == "racon_controller_gc_pause_seconds"
+    ]
+    if not families:
+        return None
+    for family in families:
         for sample in family.samples:  # buckets come in rising order of their bound
             g = sample.labels.get("generation")
             if g not in out:
