@@ -67,6 +67,29 @@ def test_reset_starts_on_the_reference(env):
     np.testing.assert_allclose(env.sim.body_pos, ref_body, atol=1e-4)
 
 
+def test_pd_targets_follow_the_reference_only_when_configured(env):
+    """Residual targets sit on the reference's next pose; with ``pd_around_reference`` off
+    they sit on the zero pose, while the observation still carries the reference."""
+    from racon.sim.humanoid import ROOT_QPOS, layout
+
+    actions = np.full((env.n, env.sim.nu), 0.1)
+    ref_next = env.table.qpos[env.ref_frame + 1, ROOT_QPOS:]
+    lay = layout()
+    around_ref = env.pd_targets(actions)
+    np.testing.assert_allclose(around_ref, np.clip(ref_next + 0.05, lay.lower, lay.upper))
+    saved = env.cfg
+    try:
+        env.cfg = dataclasses.replace(saved, pd_around_reference=False)
+        around_zero = env.pd_targets(actions)
+        observed = env.control_observation()
+    finally:
+        env.cfg = saved
+    zero_pose = np.zeros_like(ref_next)
+    np.testing.assert_allclose(around_zero, np.clip(zero_pose + 0.05, lay.lower, lay.upper))
+    assert not np.allclose(around_ref, around_zero)
+    np.testing.assert_array_equal(observed, env.control_observation())
+
+
 def test_one_step_shapes_terms_and_reasons(env):
     obs_r = env.retrieval_observation()
     assert obs_r.shape == (8, 135) and np.all(np.isfinite(obs_r))

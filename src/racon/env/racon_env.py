@@ -46,6 +46,10 @@ class EnvConfig:
     # targets are the upright zero pose + scale * action; the reference still starts
     # episodes (reference state initialisation).
     reference_in_control: bool = True
+    # False: the controller still sees the reference, but its PD targets are the zero pose
+    # + scale * action (the paper's controller outputs PD targets; AMP's do the same), so a
+    # retrieval that jumps the reference's pose does not jump the targets with it.
+    pd_around_reference: bool = True
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     # The fixed retriever retrieves after this many steps without one (every 11th step).
     retrieval_interval: int = 10
@@ -305,10 +309,10 @@ class RaconEnv:
         ).astype(np.float32)
 
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
-        """Residual PD targets around the reference's next pose (or the zero pose, without a
-        reference), within the joint limits."""
+        """PD targets within the joint limits: residuals around the reference's next pose, or
+        around the zero pose without a reference or with ``pd_around_reference`` off."""
         lay = layout()
-        if self.cfg.reference_in_control:
+        if self.cfg.reference_in_control and self.cfg.pd_around_reference:
             base = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
         else:
             base = np.zeros((self.n, len(lay.lower)))

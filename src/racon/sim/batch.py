@@ -45,7 +45,6 @@ class BatchSim:
         self._runner = rollout.Rollout(nthread=config.threads)
         self._fk = mujoco.MjData(self.model)
         self._out_state = np.empty((self.num, self.substeps, nstate))
-        self._out_sensor = np.empty((self.num, self.substeps, self.model.nsensordata))
         nb = self.model.nbody - 1
         self.body_pos = np.zeros((self.num, nb, 3))
         self.body_quat = np.zeros((self.num, nb, 4))
@@ -80,7 +79,6 @@ class BatchSim:
             nstep=self.substeps,
             initial_warmstart=self.warmstart,
             state=self._out_state,
-            sensordata=self._out_sensor,
         )
         self.state[:] = self._out_state[:, -1]
         self.update_kinematics()
