@@ -47,8 +47,9 @@ class EnvConfig:
     # episodes (reference state initialisation).
     reference_in_control: bool = True
     # False: the controller still sees the reference, but its PD targets are the zero pose
-    # + scale * action (the paper's controller outputs PD targets; AMP's do the same), so a
-    # retrieval that jumps the reference's pose does not jump the targets with it.
+    # + scale * action, as AMP's are: a retrieval that jumps the reference's pose no longer
+    # jumps the targets, and the controller must learn the pose itself (session 10 of
+    # docs/training.md: it stays up sooner, and moves less like the data).
     pd_around_reference: bool = True
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     # The fixed retriever retrieves after this many steps without one (every 11th step).
