@@ -179,9 +179,18 @@ def test_live_viewer_frames_keys_databases(browser, servers):
         page.keyboard.down("Shift")
         page.keyboard.down("KeyA")
         try:
-            _wait_for(page, lambda: _since(page, t_press + 1500), 20, "frames after the press")
+            # The echo's latency is benchmarked (racon bench serve); on a loaded machine it
+            # can pass 1.5 s, so the response is measured from the first echoing frame.
+            echoed = _wait_for(
+                page,
+                lambda: [s for s in _since(page, t_press) if s["goal_speed"] > 0],
+                20,
+                "a frame echoing the pressed stick",
+            )
+            t_echo = echoed[0]["t"]
+            _wait_for(page, lambda: _since(page, t_echo + 1500), 20, "frames after the echo")
             page.wait_for_timeout(1000)
-            after = _since(page, t_press + 1500)
+            after = _since(page, t_echo + 1500)
         finally:
             page.keyboard.up("KeyA")
             page.keyboard.up("Shift")
