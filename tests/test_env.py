@@ -67,27 +67,32 @@ def test_reset_starts_on_the_reference(env):
     np.testing.assert_allclose(env.sim.body_pos, ref_body, atol=1e-4)
 
 
-def test_pd_targets_follow_the_reference_only_when_configured(env):
-    """Residual targets sit on the reference's next pose; with ``pd_around_reference`` off
-    they sit on the zero pose, while the observation still carries the reference."""
+def test_pd_targets_sit_on_the_weighted_reference(env):
+    """Residual targets sit on the reference's next pose times ``pd_reference_weight``: on
+    the pose itself by default, on the zero pose at 0, halfway at 0.5; the observation still
+    carries the reference at every weight."""
     from racon.sim.humanoid import ROOT_QPOS, layout
 
     actions = np.full((env.n, env.sim.nu), 0.1)
     ref_next = env.table.qpos[env.ref_frame + 1, ROOT_QPOS:]
     lay = layout()
-    around_ref = env.pd_targets(actions)
-    np.testing.assert_allclose(around_ref, np.clip(ref_next + 0.05, lay.lower, lay.upper))
+    observed = env.control_observation()
     saved = env.cfg
     try:
-        env.cfg = dataclasses.replace(saved, pd_around_reference=False)
-        around_zero = env.pd_targets(actions)
-        observed = env.control_observation()
+        for weight in (1.0, 0.5, 0.0):
+            env.cfg = dataclasses.replace(saved, pd_reference_weight=weight)
+            np.testing.assert_allclose(
+                env.pd_targets(actions), np.clip(weight * ref_next + 0.05, lay.lower, lay.upper)
+            )
+            np.testing.assert_array_equal(env.control_observation(), observed)
     finally:
         env.cfg = saved
-    zero_pose = np.zeros_like(ref_next)
-    np.testing.assert_allclose(around_zero, np.clip(zero_pose + 0.05, lay.lower, lay.upper))
-    assert not np.allclose(around_ref, around_zero)
-    np.testing.assert_array_equal(observed, env.control_observation())
+    assert np.abs(ref_next).max() > 0.1  # the weights above gave different targets
+
+
+def test_pd_reference_weight_outside_zero_one_is_refused():
+    with pytest.raises(ValueError, match="pd_reference_weight"):
+        EnvConfig(pd_reference_weight=1.5)
 
 
 def test_one_step_shapes_terms_and_reasons(env):

@@ -46,11 +46,12 @@ class EnvConfig:
     # targets are the upright zero pose + scale * action; the reference still starts
     # episodes (reference state initialisation).
     reference_in_control: bool = True
-    # False: the controller still sees the reference, but its PD targets are the zero pose
-    # + scale * action, as AMP's are: a retrieval that jumps the reference's pose no longer
-    # jumps the targets, and the controller must learn the pose itself (session 10 of
-    # docs/training.md: it stays up sooner, and moves less like the data).
-    pd_around_reference: bool = True
+    # PD targets = weight * reference angles + scale * action. 0 puts them around the zero
+    # pose, as AMP's are, while the controller still sees the reference: a retrieval that
+    # jumps the reference's pose no longer jumps the targets, and the controller must learn
+    # the pose itself (sessions 10-11 of docs/training.md: it stays up sooner, moves less
+    # like the data, and collapsed after 12 M samples); values between blend the two.
+    pd_reference_weight: float = 1.0
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     # The fixed retriever retrieves after this many steps without one (every 11th step).
     retrieval_interval: int = 10
@@ -72,6 +73,12 @@ class EnvConfig:
     )
     goals: GoalConfig = field(default_factory=GoalConfig)
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.pd_reference_weight <= 1.0:
+            raise ValueError(
+                f"pd_reference_weight must be within [0, 1], not {self.pd_reference_weight}"
+            )
 
 
 @dataclass
@@ -310,11 +317,11 @@ class RaconEnv:
         ).astype(np.float32)
 
     def pd_targets(self, actions: np.ndarray) -> np.ndarray:
-        """PD targets within the joint limits: residuals around the reference's next pose, or
-        around the zero pose without a reference or with ``pd_around_reference`` off."""
+        """PD targets within the joint limits: residuals around the reference's next pose
+        scaled by ``pd_reference_weight``, or around the zero pose without a reference."""
         lay = layout()
-        if self.cfg.reference_in_control and self.cfg.pd_around_reference:
-            base = self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
+        if self.cfg.reference_in_control:
+            base = self.cfg.pd_reference_weight * self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
         else:
             base = np.zeros((self.n, len(lay.lower)))
         return np.clip(base + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)

@@ -33,7 +33,7 @@ from racon.sim.humanoid import layout
 ENV_FIELDS = (
     "action_scale_rad",
     "reference_in_control",
-    "pd_around_reference",
+    "pd_reference_weight",
     "learnable_retriever",
     "retrieval_interval",
     "min_retrieval_interval",
