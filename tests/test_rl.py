@@ -14,7 +14,8 @@ from racon.cli import app
 from racon.rl.checkpoint import load_policy
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, ValueNormalizer
-from racon.rl.ppo import PPOConfig, gae, scheduled_lr
+from racon.rl.ppo import PPOConfig, explained_variance, gae, scheduled_lr
+from racon.rl.rollout import bootstrap_states
 from racon.rl.train import load_train_config
 
 
@@ -61,6 +62,31 @@ def test_gae_by_hand():
     np.testing.assert_allclose(ret, adv + values)
     fall = gae(rewards, values, next_values, np.array([[0.0], [0.0], [1.0]]), done, 0.5, 1.0)[0]
     assert fall[2, 0] == pytest.approx(1 - 0.5)  # no bootstrap after a fall
+
+
+def test_values_bootstrap_from_the_next_steps_own_state_within_an_episode():
+    # Three steps of two characters, one number per state: 10 t + n, and 100 + that for the
+    # final observations (taken before the next step's retrieval and goal change).
+    obs = (10.0 * np.arange(3)[:, None] + np.arange(2)[None, :])[..., None]
+    final = obs + 100.0
+    done = np.array([[False, True], [False, False], [False, False]])
+    states = bootstrap_states(obs, final, done)
+    assert states[0, 0, 0] == obs[1, 0, 0]  # within the episode: the next step's state
+    assert states[0, 1, 0] == final[0, 1, 0]  # the episode ended: its final state
+    np.testing.assert_array_equal(states[1], obs[2])
+    np.testing.assert_array_equal(states[2], final[2])  # the rollout stops: final states
+    assert final[0, 0, 0] == 100.0  # the inputs are left alone
+
+
+def test_explained_variance_by_hand():
+    target = np.array([1.0, 2.0, 3.0, 4.0])
+    assert explained_variance(target, target) == pytest.approx(1.0)
+    assert explained_variance(np.full(4, 2.5), target) == pytest.approx(0.0)  # the mean
+    # Off by a constant: every deviation from the mean is still explained.
+    assert explained_variance(target + 10.0, target) == pytest.approx(1.0)
+    # Backwards: the residual 2 * (t - mean) has four times the targets' variance.
+    assert explained_variance(target[::-1].copy(), target) == pytest.approx(-3.0)
+    assert np.isnan(explained_variance(target, np.ones(4)))
 
 
 def test_discriminator_learns_to_tell_apart():
@@ -133,6 +159,13 @@ def test_training_with_scaled_values_keeps_the_statistics_in_its_checkpoint(tmp_
             count = f.get_tensor(f"{critic}.value_norm.count").item()
             assert count == pytest.approx(2 * 16 * 8, abs=1)  # two rollouts of returns
             assert f.get_tensor(f"{critic}.value_norm.mean").item() > 0  # rewards are positive
+    # The critics' diagnostics are logged: the running scale is the returns' deviation.
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    for label in ("ctrl", "retr"):
+        assert float(rows[-1][f"{label}/value_scale"]) > 0
+        assert float(rows[-1][f"{label}/return_std"]) > 0
+        assert float(rows[-1][f"{label}/explained_var"]) <= 1.0
+        assert float(rows[-1][f"{label}/critic_grad_norm"]) > 0
     result = CliRunner().invoke(app, [*args, "--resume", "--set", "iterations=3"])
     assert result.exit_code == 0 and "resumed" in result.output, result.output
     with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:

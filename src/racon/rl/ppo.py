@@ -33,6 +33,15 @@ def gae(
     return adv, adv + values
 
 
+def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
+    """1 - Var(target - predicted) / Var(target): 1 for a perfect critic, 0 for one that
+    predicts the mean, negative for one worse than that (NaN when the targets are constant)."""
+    var = float(np.var(target))
+    if var == 0.0:
+        return float("nan")
+    return 1.0 - float(np.var(target - predicted)) / var
+
+
 @dataclass
 class PPOConfig:
     clip: float = 0.2
@@ -64,7 +73,14 @@ def ppo_update(
     n = batch["obs"].shape[0]
     adv = batch["adv"]
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0, "clip_frac": 0.0}
+    stats = {
+        "policy_loss": 0.0,
+        "value_loss": 0.0,
+        "entropy": 0.0,
+        "kl": 0.0,
+        "clip_frac": 0.0,
+        "critic_grad_norm": 0.0,
+    }
     updates = 0
     for _ in range(cfg.epochs):
         perm = torch.randperm(n)
@@ -85,7 +101,7 @@ def ppo_update(
             # Clipped separately: the value loss is larger by orders of magnitude early on and
             # would otherwise scale the policy's gradient down with its own.
             torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
-            torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
+            critic_grad = torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
             optimizer.step()
             with torch.no_grad():
                 kl = (batch["logp"][mb] - logp).mean().item()
@@ -94,6 +110,7 @@ def ppo_update(
                 stats["entropy"] += entropy.mean().item()
                 stats["kl"] += kl
                 stats["clip_frac"] += ((ratio - 1).abs() > cfg.clip).float().mean().item()
+                stats["critic_grad_norm"] += critic_grad.item()  # before clipping
             epoch_kl.append(kl)
             updates += 1
         if np.mean(epoch_kl) > cfg.target_kl:

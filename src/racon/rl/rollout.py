@@ -74,6 +74,23 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
     return out
 
 
+def bootstrap_states(obs: np.ndarray, final: np.ndarray, done: np.ndarray) -> np.ndarray:
+    """(T, N, ...) the state each step's value is bootstrapped from: the next step's own
+    observation within an episode, the final observation where the episode ended or the
+    rollout stops.
+
+    The final observation is taken before the next step's goal change and retrieval. For
+    the controller the two differ at every retrieval (the reference jumps), and in states
+    where the retrieval policy retrieves at every step its critic never trains on the
+    pre-retrieval ones: bootstrapping from them there fed its own extrapolation back into
+    its targets until the values diverged (docs/training.md, session 12).
+    """
+    states = final.copy()
+    within = ~done[:-1].astype(bool)
+    states[:-1][within] = obs[1:][within]
+    return states
+
+
 def merge(rollouts: list[dict]) -> dict:
     """Rollouts of several workers (same horizon) as one, concatenated along the env axis."""
     out = {k: np.concatenate([r[k] for r in rollouts], axis=1) for k in STEP_KEYS}

@@ -28,8 +28,8 @@ from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import local_retriever
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
-from racon.rl.ppo import PPOConfig, gae, ppo_update, scheduled_lr
-from racon.rl.rollout import REF_TERMS, collect_rollout
+from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
+from racon.rl.rollout import REF_TERMS, bootstrap_states, collect_rollout
 
 
 @dataclass
@@ -350,7 +350,8 @@ class Trainer:
         for label, policy, critic, opt, ok, ak, lk, fk, reward in parts:
             with torch.no_grad():
                 values = critic(flat(roll[ok])).numpy().reshape(T, N)
-                next_values = critic(flat(roll[fk])).numpy().reshape(T, N)
+                after = bootstrap_states(roll[ok], roll[fk], roll["done"])
+                next_values = critic(flat(after)).numpy().reshape(T, N)
             adv, ret = gae(
                 reward.astype(np.float32),
                 values,
@@ -360,9 +361,16 @@ class Trainer:
                 cfg.gamma,
                 cfg.lam,
             )
+            # How well the critic predicted this rollout's returns, before it is fitted to them,
+            # and the scale of those returns: a diverging critic shows here first.
+            stats[f"{label}/explained_var"] = explained_variance(values, ret)
+            stats[f"{label}/return_mean"] = float(ret.mean())
+            stats[f"{label}/return_std"] = float(ret.std())
             # The advantages used the statistics the values were predicted with; the targets
             # of this update are scaled with these returns included.
             critic.update_value_scale(flat(ret))
+            if critic.value_norm is not None:
+                stats[f"{label}/value_scale"] = float(critic.value_norm.var.sqrt())
             batch = {
                 "obs": flat(roll[ok]),
                 "obs_critic": flat(roll[ok]),
