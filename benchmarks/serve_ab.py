@@ -16,6 +16,9 @@ process changes between the variants:
   (``RACON_CONTROLLER_GC_FREEZE``).
 
 A noisy machine then hurts every variant alike, and the rounds show how much it moved.
+Every other round runs the variants in reverse order (A B, B A, A B, ...), so that none of
+them always runs first: a machine that slows down or warms up during a round would otherwise
+favour one of them every time.
 
     python benchmarks/serve_ab.py --baseline-src /tmp/old/src --sim-process --rounds 2 \
         --checkpoint models/racon/last.safetensors --out benchmarks/results/serve_ab.json
@@ -88,7 +91,10 @@ def main() -> None:
     before = {k: os.environ.get(k) for k in ("PYTHONPATH", "RACON_CONTROLLER_THREADS")}
     try:
         for r in range(args.rounds):
-            for name, (src, sim_process, threads, gc_freeze) in variants.items():
+            order = list(variants.items())
+            if r % 2:
+                order.reverse()
+            for name, (src, sim_process, threads, gc_freeze) in order:
                 # bench_serve starts the server with this process's environment.
                 os.environ["PYTHONPATH"] = str(src)
                 if threads is None:
@@ -116,7 +122,7 @@ def main() -> None:
             "streams": args.streams,
             "seconds_measured": args.seconds,
             "mode": "physics" if args.checkpoint else "kinematic",
-            "order": "alternating, in the order of the variants, each round",
+            "order": "alternating; the variants' order reversed every other round",
             "commits": {name: commit_of(src) for name, (src, *_) in variants.items()},
             "runs": runs,
             "machine": run["machine"],
