@@ -11,9 +11,17 @@ from safetensors import safe_open
 from typer.testing import CliRunner
 
 from racon.cli import app
-from racon.rl.checkpoint import load_policy
+from racon.database.features import LOCOMOTION_V1
+from racon.env.observations import RETRIEVAL_OBS_DIM
+from racon.rl.checkpoint import Policy, load_policy
 from racon.rl.discriminator import discriminator_loss, prior_reward
-from racon.rl.networks import Critic, Discriminator, ValueNormalizer
+from racon.rl.networks import (
+    Critic,
+    Discriminator,
+    GaussianPolicy,
+    RetrievalPolicy,
+    ValueNormalizer,
+)
 from racon.rl.ppo import PPOConfig, explained_variance, gae, scheduled_lr
 from racon.rl.rollout import bootstrap_states
 from racon.rl.train import load_train_config
@@ -103,6 +111,21 @@ def test_discriminator_learns_to_tell_apart():
         opt.step()
     assert stats["disc_accuracy"] > 0.95
     assert prior_reward(disc, real[:10], 1.0).mean() > prior_reward(disc, fake[:10], 1.0).mean()
+
+
+def test_a_served_policy_retrieves_as_often_as_its_flag_says_not_by_the_flags_mode():
+    # A fresh retrieval policy retrieves with p = 0.2 at every state: its mode (p > 0.5)
+    # would never retrieve, which is not what it was trained to do.
+    torch.manual_seed(0)
+    retr = RetrievalPolicy(RETRIEVAL_OBS_DIM, LOCOMOTION_V1.width, [16], -1.0)
+    ctrl = GaussianPolicy(8, 4, [16], -1.0)
+    policy = Policy(ctrl=ctrl, retr=retr, version="t@0:0", path="-", env_settings={})
+    obs = np.random.default_rng(0).normal(size=(4000, RETRIEVAL_OBS_DIM))
+    log_w, flags = policy.retrieval_actions(obs, np.random.default_rng(1))
+    assert log_w.shape == (4000, LOCOMOTION_V1.width) and flags.dtype == bool
+    assert 0.17 < flags.mean() < 0.23  # binomial deviation at n = 4000: 0.006
+    again = policy.retrieval_actions(obs, np.random.default_rng(1))
+    assert np.array_equal(flags, again[1]) and np.array_equal(log_w, again[0])
 
 
 @pytest.mark.slow

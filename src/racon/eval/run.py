@@ -60,6 +60,7 @@ def run_course(
     for name, db in dbs.items():
         retriever.register(name, db)
     env = RaconEnv(env_cfg, dbs, retriever, seed=seed)
+    flags_rng = np.random.default_rng([seed, 1])  # the retrieve flags' own stream
     rec = Recording(
         commanded=np.zeros((steps, episodes, 2)),
         actual=np.zeros((steps, episodes, 2)),
@@ -85,7 +86,7 @@ def run_course(
         rec.tilt_deg[t] = np.degrees(np.arccos(np.clip(up[:, 2], -1.0, 1.0)))
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
-        env.retrieve(*policy.retrieval_actions(env.retrieval_observation()))
+        env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng))
         action = policy.control_actions(env.control_observation())
         ref_qpos, ref_qvel, _ = env.reference_state(1)
         rec.reference[t] = ref_qvel[:, :2]

@@ -1,13 +1,16 @@
-"""Trained policies loaded from the trainer's checkpoints, acting deterministically (for
-serving and evaluation).
+"""Trained policies loaded from the trainer's checkpoints, acting for serving and
+evaluation.
 
 A checkpoint is the safetensors file ``racon.rl.train.Trainer.save`` writes: the weights of
 every module under ``ctrl.``, ``retr.``, ... and the metadata ``config`` (the resolved
 training config, JSON) and ``feature_layout``. The controller and retrieval policies are
 rebuilt from that config and loaded strictly, so a file that does not match (other sizes,
 missing tensors, another feature layout, non-finite weights) is refused with a message and
-whatever was serving keeps serving. Actions are the Gaussian means and the retrieve flag
-is ``p > 0.5`` (no exploration noise at serving time).
+whatever was serving keeps serving. Actions are the Gaussian means (no exploration noise
+at serving time); the retrieve flag is drawn with the policy's probability, as in training.
+The flag's mode (``p > 0.5``) is not the policy's behaviour: a policy that retrieves with
+p = 0.2 at every step retrieves about every fifth step when trained, and never by its mode
+(docs/training.md, session 13).
 """
 
 from __future__ import annotations
@@ -71,11 +74,13 @@ class Policy:
     trained: dict = field(default_factory=dict)
 
     @torch.inference_mode()
-    def retrieval_actions(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Log-weights (N, 24) and retrieve flags (N,) bool, deterministic."""
-        out = self.retr.mode(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)))
-        out = out.numpy()
-        return out[:, :-1], out[:, -1] > 0.5
+    def retrieval_actions(
+        self, obs: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Log-weights (N, 24), the means, and retrieve flags (N,) bool drawn from ``rng``."""
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        log_w, p = self.retr.acting(x)
+        return log_w.numpy(), rng.random(len(obs)) < p.numpy()
 
     @torch.inference_mode()
     def control_actions(self, obs: np.ndarray) -> np.ndarray:

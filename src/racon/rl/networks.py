@@ -108,9 +108,10 @@ class RetrievalPolicy(nn.Module):
         )
         return logp, weights.entropy().sum(-1) + flag.entropy()
 
-    def mode(self, obs: torch.Tensor) -> torch.Tensor:
+    def acting(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The log-weights' means (N, weight_dim) and the retrieve probability (N,)."""
         weights, flag = self._dists(obs)
-        return torch.cat([weights.mean, (flag.probs > 0.5).float()[:, None]], dim=1)
+        return weights.mean, flag.probs
 
 
 class ValueNormalizer(Normalizer):

@@ -419,7 +419,7 @@ class Controller:
         retrieval_error = None
         try:
             if mode == PHYSICS:
-                log_w, flags = policy.retrieval_actions(env.retrieval_observation())
+                log_w, flags = policy.retrieval_actions(env.retrieval_observation(), self.rng)
                 env.retrieve(log_w, flags & self.active)
             else:
                 env.retrieve(None, None)
