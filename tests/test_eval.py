@@ -63,6 +63,36 @@ def test_broken_checkpoint_is_a_clear_error(tmp_path):
         load_policy(bad)
 
 
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--retrieve-flag", "max"], "unknown --retrieve-flag 'max'"),
+        (
+            [
+                "--retrieve-flag",
+                "mode",
+                "--course",
+                "database_switch",
+                "--database",
+                "locomotion",
+                "--database",
+                "zombie",
+                "--plug-in",
+                "zombie",
+            ],
+            "draws the flag",
+        ),
+    ],
+)
+def test_a_retrieve_flag_rule_the_run_cannot_use_is_refused(extra, message):
+    from typer.testing import CliRunner
+
+    from racon.cli import app
+
+    result = CliRunner().invoke(app, ["eval", "models/racon/last.safetensors", *extra])
+    assert result.exit_code != 0 and message in result.output, result.output
+
+
 # --- distribution metrics ------------------------------------------------------------------
 
 

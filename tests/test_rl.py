@@ -126,6 +126,11 @@ def test_a_served_policy_retrieves_as_often_as_its_flag_says_not_by_the_flags_mo
     assert 0.17 < flags.mean() < 0.23  # binomial deviation at n = 4000: 0.006
     again = policy.retrieval_actions(obs, np.random.default_rng(1))
     assert np.array_equal(flags, again[1]) and np.array_equal(log_w, again[0])
+    # The mode, how evaluations ran before, never retrieves here; it stays on request.
+    _, by_mode = policy.retrieval_actions(obs, np.random.default_rng(1), flag="mode")
+    assert not by_mode.any()
+    with pytest.raises(ValueError, match="retrieve-flag"):
+        policy.retrieval_actions(obs, np.random.default_rng(1), flag="max")
 
 
 @pytest.mark.slow

@@ -275,6 +275,14 @@ def evaluate_cmd(
             "over gRPC (repeatable; every other course database is preloaded)",
         ),
     ] = None,
+    retrieve_flag: Annotated[
+        str,
+        typer.Option(
+            help="sample: draw the retrieve flag with the policy's probability, as in "
+            "training and serving; mode: retrieve where p > 0.5 (evaluations before "
+            "session 13; in process only)"
+        ),
+    ] = "sample",
     out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
 ) -> None:
     """Run a trained policy on a scripted goal course: TRate, Len, MVE, FID and MModality
@@ -282,11 +290,15 @@ def evaluate_cmd(
     from racon.eval import encoder as motion_encoder
     from racon.eval.courses import database_switch, speed_steps
     from racon.eval.run import evaluate, score
-    from racon.rl.checkpoint import load_policy
+    from racon.rl.checkpoint import FLAG_RULES, load_policy
 
     courses = {"speed_steps": speed_steps, "database_switch": database_switch}
     if course not in courses:
         raise _fail(f"unknown course '{course}' (known: {', '.join(courses)})")
+    if retrieve_flag not in FLAG_RULES:
+        raise _fail(f"unknown --retrieve-flag '{retrieve_flag}' (known: {', '.join(FLAG_RULES)})")
+    if plug_in and retrieve_flag != "sample":
+        raise _fail("--plug-in runs through the controller service, which draws the flag")
     names = tuple(
         database or (["locomotion", "cartwheel"] if course == "database_switch" else ["locomotion"])
     )
@@ -329,7 +341,13 @@ def evaluate_cmd(
             result["through_services"] = {"plugged_in": [p.as_dict() for p in done]}
         else:
             result = evaluate(
-                policy, goals, names, seed=seed, encoder_path=encoder, progress=progress
+                policy,
+                goals,
+                names,
+                seed=seed,
+                encoder_path=encoder,
+                progress=progress,
+                flag=retrieve_flag,
             )
     result.update(
         {
@@ -339,6 +357,7 @@ def evaluate_cmd(
             "course": course,
             "databases": list(names),
             "seed": seed,
+            "retrieve_flag": retrieve_flag,
         }
     )
     text = json.dumps(result, indent=1)

@@ -41,10 +41,16 @@ class Recording:
 
 
 def run_course(
-    policy: Policy, course: Course, databases: tuple[str, ...], seed: int = 0, progress=None
+    policy: Policy,
+    course: Course,
+    databases: tuple[str, ...],
+    seed: int = 0,
+    progress=None,
+    flag: str = "sample",
 ):
     """One episode per course column, all in parallel; the first episode of each slot counts.
-    ``progress(done, total)`` is called every second of simulated time."""
+    ``progress(done, total)`` is called every second of simulated time; ``flag`` is the
+    retrieve-flag rule (``Policy.retrieval_actions``)."""
     steps, episodes = course.speed.shape
     env_cfg = dataclasses.replace(
         EnvConfig(**policy.env_settings),
@@ -86,7 +92,7 @@ def run_course(
         rec.tilt_deg[t] = np.degrees(np.arccos(np.clip(up[:, 2], -1.0, 1.0)))
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
-        env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng))
+        env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
         action = policy.control_actions(env.control_observation())
         ref_qpos, ref_qvel, _ = env.reference_state(1)
         rec.reference[t] = ref_qvel[:, :2]
@@ -204,8 +210,9 @@ def evaluate(
     seed: int = 0,
     encoder_path: Path | None = None,
     progress=None,
+    flag: str = "sample",
 ) -> dict:
-    rec, dbs = run_course(policy, course, databases, seed, progress)
+    rec, dbs = run_course(policy, course, databases, seed, progress, flag)
     return score(rec, course, dbs, seed, encoder_path)
 
 

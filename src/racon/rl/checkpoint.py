@@ -47,6 +47,8 @@ ENV_FIELDS = (
 )
 
 
+FLAG_RULES = ("sample", "mode")  # how a served policy turns its retrieve probability into a flag
+
 SHIPPED = Path("models/racon/last.safetensors")  # the trained model, in the checkout
 
 
@@ -75,12 +77,16 @@ class Policy:
 
     @torch.inference_mode()
     def retrieval_actions(
-        self, obs: np.ndarray, rng: np.random.Generator
+        self, obs: np.ndarray, rng: np.random.Generator, flag: str = "sample"
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Log-weights (N, 24), the means, and retrieve flags (N,) bool drawn from ``rng``."""
+        """Log-weights (N, 24), the means, and retrieve flags (N,) bool: drawn from ``rng``
+        (``flag="sample"``), or ``p > 0.5`` (``"mode"``, how evaluations ran before)."""
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
         log_w, p = self.retr.acting(x)
-        return log_w.numpy(), rng.random(len(obs)) < p.numpy()
+        p = p.numpy()
+        if flag not in FLAG_RULES:
+            raise ValueError(f"unknown retrieve-flag rule {flag!r} (known: {FLAG_RULES})")
+        return log_w.numpy(), (p > 0.5) if flag == "mode" else (rng.random(len(p)) < p)
 
     @torch.inference_mode()
     def control_actions(self, obs: np.ndarray) -> np.ndarray:
