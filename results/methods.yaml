@@ -7,7 +7,7 @@ methods:
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
     paper: {trate: 0.44, len: 99.69}
-    note: "the 90-minute snapshot of racon_e2 (session 8: 2 PPO epochs, value normalisation, a smaller retrieval policy, the config shipped since), trained from scratch; it does not meet the trained-model targets yet (docs/training.md). The one-budget comparison and Fig. 7 use racon_v3 instead, the earlier config that the ablations share (its snapshots and curve)"
+    note: "the last checkpoint of racon_pb5d (session 13: the shipped config, with PD targets at half the reference's pose, 12.2 M samples in 1.97 h), trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13); the rows of the one-budget comparison and Fig. 7 use racon_v3 instead, the earlier config that the ablations share (its snapshots and curve), evaluated with the flag's mode"
     curves: curves/racon_v3
     training_curve: benchmarks/results/training_racon_v3_metrics.csv
   - name: fixed_retriever

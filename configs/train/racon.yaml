@@ -1,11 +1,14 @@
 # The shipped RACon config: both policies and the retrieval-augmented discriminator,
 # trained jointly; databases alternate at random (locomotion 80 %, cartwheel 20 %).
-# Since session 8 it is racon_e2's (docs/training.md): 2 PPO epochs instead of 4, value
-# normalisation and a smaller retrieval policy. It learns a little more slowly per sample
-# at first and is level by 15 M samples, and 2 epochs give 1.27x the samples/s of 4.
+# Since session 8: 2 PPO epochs instead of 4 (1.27x the samples/s), value normalisation
+# and a smaller retrieval policy. Since session 13 (racon_pb5d, the shipped model): PD
+# targets at half the reference's next pose plus 0.8 rad per unit action, which stays up
+# sooner per sample than targets on the pose (docs/training.md, sessions 11-13).
 name: racon
 env:
   num_envs: 256
+  pd_reference_weight: 0.5
+  action_scale_rad: 0.8
   databases: [locomotion, cartwheel]
   database_probs: [0.8, 0.2]
   learnable_retriever: true
