@@ -81,11 +81,11 @@ class Policy:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Log-weights (N, 24), the means, and retrieve flags (N,) bool: drawn from ``rng``
         (``flag="sample"``), or ``p > 0.5`` (``"mode"``, how evaluations ran before)."""
+        if flag not in FLAG_RULES:
+            raise ValueError(f"unknown retrieve-flag rule {flag!r} (known: {FLAG_RULES})")
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
         log_w, p = self.retr.acting(x)
         p = p.numpy()
-        if flag not in FLAG_RULES:
-            raise ValueError(f"unknown retrieve-flag rule {flag!r} (known: {FLAG_RULES})")
         return log_w.numpy(), (p > 0.5) if flag == "mode" else (rng.random(len(p)) < p)
 
     @torch.inference_mode()
