@@ -263,6 +263,49 @@ def test_bad_override_is_a_clear_error(tmp_path):
 
 
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]
+
+
+def flat_settings(method: str) -> dict:
+    """A method's resolved config as dotted keys (``ppo.epochs``), without its name."""
+    from dataclasses import asdict
+
+    def walk(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for key, value in d.items():
+            if isinstance(value, dict):
+                out.update(walk(value, f"{prefix}{key}."))
+            else:
+                out[prefix + key] = value
+        return out
+
+    settings = walk(asdict(load_train_config(f"configs/train/{method}.yaml")))
+    settings.pop("name")
+    return settings
+
+
+@pytest.mark.parametrize(
+    ("ablation", "changes"),
+    [
+        ("plain_disc", {"disc.retrieval_augmented"}),
+        # The retrieval policy's size goes with the learnable retriever it sizes.
+        ("fixed_retriever", {"env.learnable_retriever", "retrieval_hidden"}),
+    ],
+)
+def test_an_ablation_is_the_shipped_config_with_only_its_one_change(ablation, changes):
+    shipped, other = flat_settings("racon"), flat_settings(ablation)
+    assert {key for key in shipped if shipped[key] != other[key]} == changes
+
+
+@pytest.mark.parametrize("baseline", ["drecon", "amp"])
+def test_a_baseline_learns_with_the_shipped_budget_and_optimiser(baseline):
+    """Baselines change the retriever, the reward and the discriminator's input; the budget,
+    the network sizes and PPO stay the shipped config's, so a row differs for those alone."""
+    shipped, other = flat_settings("racon"), flat_settings(baseline)
+    differ = {key for key in shipped if shipped[key] != other[key]}
+    allowed = ("env.", "rewards.", "disc.retrieval_augmented", "retrieval_hidden")
+    assert differ and all(key.startswith(allowed) for key in differ), differ
+
+
 TOY = [
     "env.num_envs=8",
     "horizon=4",

@@ -2,7 +2,8 @@
 # state transitions (a plain discriminator on (s_t, s_t+1)); no retrieval reaches the
 # controller: it sees no reference, its PD targets are the zero pose + 0.8 rad * action,
 # and nothing ends an episode for straying from a reference. Database frames still start
-# episodes (reference state initialisation), as in AMP.
+# episodes (reference state initialisation), as in AMP. PPO as in the shipped RACon config
+# (2 epochs, value normalisation).
 name: amp
 env:
   num_envs: 256
@@ -26,5 +27,8 @@ rewards:
   ctrl_goal: 0.5
   ctrl_ref: 0.0
   ctrl_prior: 0.5
+ppo:
+  epochs: 2
+  normalize_value: true
 disc:
   retrieval_augmented: false

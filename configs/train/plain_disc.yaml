@@ -1,10 +1,11 @@
-# Ablation (paper Table 2, "w/o RA discriminator", Fig. 7): RACon's config as racon_v3 ran
-# it (4 PPO epochs, raw returns, a [512, 256] retrieval policy; the shipped config has
-# changed since, docs/training.md) with a plain state-transition discriminator on
-# (s_t, s_t+1) instead of (s_t, s_t+1, s~_t+2).
+# Ablation (paper Table 2, "w/o RA discriminator", Fig. 7): the shipped RACon config
+# (configs/train/racon.yaml) with one change, a plain state-transition discriminator on
+# (s_t, s_t+1) instead of the retrieval-augmented one on (s_t, s_t+1, s~_t+2).
 name: plain_disc
 env:
   num_envs: 256
+  pd_reference_weight: 0.5
+  action_scale_rad: 0.8
   databases: [locomotion, cartwheel]
   database_probs: [0.8, 0.2]
   learnable_retriever: true
@@ -18,5 +19,9 @@ snapshot_every_s: 900
 gamma: 0.97
 policy_hidden: [512, 256]
 critic_hidden: [512, 256]
+retrieval_hidden: [256, 128]
+ppo:
+  epochs: 2
+  normalize_value: true
 disc:
   retrieval_augmented: false
