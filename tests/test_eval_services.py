@@ -71,6 +71,8 @@ def test_eval_plugs_zombie_in_through_post_databases(tmp_path):
     assert 0.0 < plugged["served_after_s"] < 120.0
     # The segments come from the goal echoes: the controller accepted (served) zombie goals.
     assert [s["database"] for s in report["segments"]] == ["locomotion", "zombie", "locomotion"]
+    # Both start upright, and the frames carry the reference they follow: its tilt is measured.
+    assert 0.0 <= report["segments"][0]["reference_tilt_max_deg_median"] < 90.0
     assert report["episodes"] == 2 and 0.0 <= report["trate"] <= 1.0
     assert report["mve_mps"] is not None and report["mve_reference_mps"] is None
     assert report["policy_version"] == load_policy(SHIPPED).version  # the physics policy served

@@ -74,3 +74,16 @@ def steps_since_goal_change(
         last = np.flatnonzero(changed[: at[n] + 1, n])[-1]
         out.append(at[n] - last)
     return np.array(out, dtype=np.int64)
+
+
+def tilt_from_upright_deg(up_z: np.ndarray) -> np.ndarray:
+    """Degrees between the pelvis's up axis and the world's, from the world-up vector's z in
+    the pelvis frame (``local_up(...)[..., 2]``): 0 standing, 90 on its side, 180 inverted."""
+    return np.degrees(np.arccos(np.clip(up_z, -1.0, 1.0)))
+
+
+def median_peak_tilt(tilt: np.ndarray, alive: np.ndarray, counted: np.ndarray) -> float | None:
+    """The median over the ``counted`` episodes (E,) of each one's largest tilt (T, E) over
+    the steps where it is ``alive`` (T, E); None when no episode is counted."""
+    peak = np.where(alive, tilt, -np.inf).max(axis=0)[counted]
+    return float(np.median(peak)) if peak.size else None

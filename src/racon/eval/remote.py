@@ -26,6 +26,7 @@ import numpy as np
 from racon.api.controller_client import ControllerClient, goal_request
 from racon.api.v1 import controller_pb2 as pb
 from racon.env.observations import discriminator_state, local_up
+from racon.eval import metrics
 from racon.eval.courses import Course
 from racon.eval.run import Recording
 from racon.sim.humanoid import ROOT_QPOS, layout
@@ -149,7 +150,7 @@ def recording(
         actual=qvel[:, :, :2].copy(),
         reference=np.full((steps, count, 2), np.nan),
         states=states.astype(np.float32),
-        tilt_deg=np.degrees(np.arccos(np.clip(up[..., 2], -1.0, 1.0))),
+        tilt_deg=metrics.tilt_from_upright_deg(up[..., 2]),
         qpos=qpos.astype(np.float32),
         ref_qpos=ref_qpos.astype(np.float32),
         alive=alive,

@@ -239,14 +239,18 @@ def segment_table(result: dict) -> list[str]:
     names = result["databases"]
     head = " | ".join(f"FID vs {n}" for n in names)
     rows = [
-        f"| Segment | Alive at start | Falls in segment | Median peak tilt | {head} |",
-        "| --- | --- | --- | --- | " + " | ".join("---" for _ in names) + " |",
+        f"| Segment | Alive at start | Falls in segment | Median peak tilt"
+        f" | The reference's | {head} |",
+        "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in names) + " |",
     ]
     for s in result["segments"]:
         fids = " | ".join(fmt(s["fid"]["encoder"][n], 1) for n in names)
+        # Files written before session 14 did not measure the reference's tilt.
+        ref_tilt = s.get("reference_tilt_max_deg_median")
         rows.append(
             f"| {s['database']} {s['start_s']:.0f}–{s['end_s']:.0f} s | {s['alive_at_start']}"
-            f" | {s['falls']} | {_degrees(s['tilt_max_deg_median'])} | {fids} |"
+            f" | {s['falls']} | {_degrees(s['tilt_max_deg_median'])} | {_degrees(ref_tilt)}"
+            f" | {fids} |"
         )
     return rows
 

@@ -88,8 +88,7 @@ def run_course(
         rec.commanded[t] = env.goals.velocity
         rec.actual[t] = sim.qvel[:, :2]
         rec.states[t] = discriminator_state(sim.qpos, sim.qvel, sim.body_pos)
-        up = local_up(sim.qpos[:, 3:ROOT_QPOS])
-        rec.tilt_deg[t] = np.degrees(np.arccos(np.clip(up[:, 2], -1.0, 1.0)))
+        rec.tilt_deg[t] = metrics.tilt_from_upright_deg(local_up(sim.qpos[:, 3:ROOT_QPOS])[:, 2])
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
         env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
@@ -243,18 +242,24 @@ def score(
         for k in metrics.steps_since_goal_change(course.speed, course.direction, rec.fell_at)
     ]
     dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
+    ref_tilt = metrics.tilt_from_upright_deg(local_up(rec.ref_qpos[..., 3:ROOT_QPOS])[..., 2])
     for seg, (_, lo, hi) in zip(dist["segments"], segments(course.database), strict=True):
         at_start = rec.alive[lo]
         falls = fell & (rec.fell_at >= lo) & (rec.fell_at < hi)
-        # Each episode alive at the segment's start: its largest tilt while still alive.
-        tilt = np.where(rec.alive[lo:hi], rec.tilt_deg[lo:hi], -np.inf)
-        peak = tilt.max(axis=0)[at_start]
+        # Each episode alive at the segment's start: its largest tilt while still alive, and
+        # its reference's: whether a character that does not roll was given a clip that does.
+        alive = rec.alive[lo:hi]
         seg.update(
             {
                 "alive_at_start": int(at_start.sum()),
                 "falls": int(falls.sum()),
                 "trate": float(falls.sum() / max(at_start.sum(), 1)),
-                "tilt_max_deg_median": float(np.median(peak)) if peak.size else None,
+                "tilt_max_deg_median": metrics.median_peak_tilt(
+                    rec.tilt_deg[lo:hi], alive, at_start
+                ),
+                "reference_tilt_max_deg_median": metrics.median_peak_tilt(
+                    ref_tilt[lo:hi], alive, at_start
+                ),
             }
         )
     result["segments"] = dist["segments"]
