@@ -90,6 +90,18 @@ def test_eval_refuses_a_plug_in_outside_the_course_or_first(plug, message):
     assert message in result.output
 
 
+def test_the_segment_table_shows_the_references_tilt_where_it_was_measured():
+    from racon.eval.report import segment_table
+
+    seg = {"database": "cartwheel", "start_s": 6.7, "end_s": 13.3, "alive_at_start": 48,
+           "falls": 48, "tilt_max_deg_median": 97.4,
+           "fid": {"encoder": {"cartwheel": 12.0}}}  # fmt: skip
+    measured = {**seg, "reference_tilt_max_deg_median": 80.0}
+    rows = segment_table({"databases": ["cartwheel"], "segments": [measured, seg]})
+    assert rows[2] == "| cartwheel 7–13 s | 48 | 48 | 97° | 80° | 12.0 |"
+    assert rows[3] == "| cartwheel 7–13 s | 48 | 48 | 97° | – | 12.0 |"  # a file from before
+
+
 def test_the_report_says_how_a_database_was_plugged_in():
     from racon.eval.report import plugged_note
 
