@@ -7,34 +7,33 @@ methods:
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
     paper: {trate: 0.44, len: 99.69}
-    note: "the last checkpoint of racon_pb5d (session 13: the shipped config, with PD targets at half the reference's pose, 12.2 M samples in 1.97 h), trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13); the rows of the one-budget comparison and Fig. 7 use racon_v3 instead, the earlier config that the ablations share (its snapshots and curve), evaluated with the flag's mode"
-    curves: curves/racon_v3
-    training_curve: benchmarks/results/training_racon_v3_metrics.csv
+    note: "the last checkpoint of racon_pb5d (session 13: the shipped config, with PD targets at half the reference's pose, 12.2 M samples in 1.97 h), trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13). The one-budget comparison uses the same run's snapshot at 5.94 M samples (iteration 724)"
+    curves: curves/racon_pb5d
   - name: fixed_retriever
     label: RACon w/o learnable retriever
     role: ablation
     config: configs/train/fixed_retriever.yaml
     checkpoint: models/fixed_retriever/last.safetensors
     paper: {trate: 8.71, len: 91.54}
-    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train fixed_retriever 725it)"
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of the shipped run's snapshot at iteration 724, with the shipped config's settings except where the method differs (session 14; docs/scripts/methods.sh train fixed_retriever 725it)"
   - name: plain_disc
     label: RACon w/o RA discriminator
     role: ablation
     config: configs/train/plain_disc.yaml
     checkpoint: models/plain_disc/last.safetensors
     paper: {trate: 4.37, len: 95.37}
-    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train plain_disc 725it)"
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of the shipped run's snapshot at iteration 724, with the shipped config's settings except where the method differs (session 14; docs/scripts/methods.sh train plain_disc 725it)"
   - name: drecon
     label: DReCon-style
     role: baseline
     config: configs/train/drecon.yaml
     checkpoint: models/drecon/last.safetensors
     paper: {trate: 28.06, len: 82.98}
-    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train drecon 725it)"
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of the shipped run's snapshot at iteration 724, with the shipped config's settings except where the method differs (session 14; docs/scripts/methods.sh train drecon 725it)"
   - name: amp
     label: AMP
     role: baseline
     config: configs/train/amp.yaml
     checkpoint: models/amp/last.safetensors
     paper: {trate: 5.0, len: 96.01}
-    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of RACon's 30-minute snapshot (docs/scripts/methods.sh train amp 725it)"
+    note: "trained from scratch to 725 iterations (5.94 M samples), the budget of the shipped run's snapshot at iteration 724, with the shipped config's settings except where the method differs (session 14; docs/scripts/methods.sh train amp 725it). Its controller sees no reference: the reference figures of its rows (MVE of s_retr, the reference's tilt) are of the clip the environment retrieves beside it, which it never follows"
