@@ -25,7 +25,7 @@ import numpy as np
 
 from racon.api.controller_client import ControllerClient, goal_request
 from racon.api.v1 import controller_pb2 as pb
-from racon.env.observations import discriminator_state, local_up
+from racon.env.observations import discriminator_state
 from racon.eval import metrics
 from racon.eval.courses import Course
 from racon.eval.run import Recording
@@ -143,14 +143,13 @@ def recording(
     alive = np.arange(steps)[:, None] < np.where(fell, fell_at, steps)[None, :]
     flat = lambda x: x.reshape(steps * count, *x.shape[2:])  # noqa: E731
     states = discriminator_state(flat(qpos), flat(qvel), flat(body)).reshape(steps, count, -1)
-    up = local_up(flat(qpos)[:, 3:ROOT_QPOS]).reshape(steps, count, 3)
     commanded = np.stack([speed * np.cos(direction), speed * np.sin(direction)], axis=-1)
     rec = Recording(
         commanded=commanded,
         actual=qvel[:, :, :2].copy(),
         reference=np.full((steps, count, 2), np.nan),
         states=states.astype(np.float32),
-        tilt_deg=metrics.tilt_from_upright_deg(up[..., 2]),
+        tilt_deg=metrics.tilt_from_upright_deg(qpos[..., 3:ROOT_QPOS]),
         qpos=qpos.astype(np.float32),
         ref_qpos=ref_qpos.astype(np.float32),
         alive=alive,

@@ -9,7 +9,7 @@ import numpy as np
 
 from racon.database import registry
 from racon.env.goals import GoalConfig
-from racon.env.observations import discriminator_state, local_up
+from racon.env.observations import discriminator_state
 from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.eval import encoder as motion_encoder
 from racon.eval import metrics, motion_stats
@@ -88,7 +88,7 @@ def run_course(
         rec.commanded[t] = env.goals.velocity
         rec.actual[t] = sim.qvel[:, :2]
         rec.states[t] = discriminator_state(sim.qpos, sim.qvel, sim.body_pos)
-        rec.tilt_deg[t] = metrics.tilt_from_upright_deg(local_up(sim.qpos[:, 3:ROOT_QPOS])[:, 2])
+        rec.tilt_deg[t] = metrics.tilt_from_upright_deg(sim.qpos[:, 3:ROOT_QPOS])
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
         env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
@@ -242,7 +242,7 @@ def score(
         for k in metrics.steps_since_goal_change(course.speed, course.direction, rec.fell_at)
     ]
     dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
-    ref_tilt = metrics.tilt_from_upright_deg(local_up(rec.ref_qpos[..., 3:ROOT_QPOS])[..., 2])
+    ref_tilt = metrics.tilt_from_upright_deg(rec.ref_qpos[..., 3:ROOT_QPOS])
     for seg, (_, lo, hi) in zip(dist["segments"], segments(course.database), strict=True):
         at_start = rec.alive[lo]
         falls = fell & (rec.fell_at >= lo) & (rec.fell_at < hi)
