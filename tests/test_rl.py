@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from safetensors import safe_open
+from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from racon.cli import app
@@ -341,3 +342,48 @@ def test_every_method_config_trains_and_serves_with_the_same_code(tmp_path, meth
     assert 0.0 <= out["trate"] <= 1.0 and out["mve_mps"] >= 0.0
     cfg = load_train_config(f"configs/train/{method}.yaml")
     assert policy.env_settings["reference_in_control"] == cfg.env.reference_in_control
+
+
+def test_a_weight_average_moves_towards_the_live_weights_and_copies_statistics():
+    from racon.rl.averaging import update_average
+
+    torch.manual_seed(0)
+    live, average = GaussianPolicy(4, 2, [8], -1.0), GaussianPolicy(4, 2, [8], -1.0)
+    before = [p.detach().clone() for p in average.parameters()]
+    live.norm.update(torch.randn(64, 4) + 3.0)
+    update_average(average, live, decay=0.75)
+    for avg, old, cur in zip(average.parameters(), before, live.parameters(), strict=True):
+        assert torch.allclose(avg, 0.75 * old + 0.25 * cur)
+    assert torch.equal(average.norm.mean, live.norm.mean)
+
+
+def test_a_run_keeping_an_average_trains_the_same_and_writes_servable_averaged_policies(
+    tmp_path,
+):
+    runner = CliRunner()
+    base = ["train", "configs/train/smoke.yaml", "--set", "snapshot_every_s=1e-6"]
+    plain, kept = tmp_path / "plain", tmp_path / "kept"
+    assert runner.invoke(app, [*base, "--run-dir", str(plain)]).exit_code == 0
+    result = runner.invoke(app, [*base, "--run-dir", str(kept), "--set", "ema_decay=0.5"])
+    assert result.exit_code == 0, result.output
+    # The average is never read by training: the same rollouts, losses and weights.
+    metrics = lambda run: [  # noqa: E731
+        {k: v for k, v in row.items() if not k.startswith(("perf/", "wall_s"))}
+        for row in csv.DictReader((run / "metrics.csv").open())
+    ]
+    assert metrics(kept) == metrics(plain)
+    live = load_file(str(kept / "last.safetensors"))
+    assert torch.equal(
+        live["ctrl.mean.0.weight"], load_file(str(plain / "last.safetensors"))["ctrl.mean.0.weight"]
+    )
+    # Each snapshot and the last checkpoint have an averaged copy that serves like any other.
+    assert sorted(p.name for p in (kept / "averaged").iterdir()) == [
+        "it00001.safetensors",
+        "it00002.safetensors",
+        "last.safetensors",
+    ]
+    averaged = load_policy(kept / "averaged" / "last.safetensors")
+    assert torch.equal(averaged.ctrl.mean[0].weight, live["averaged_ctrl.mean.0.weight"])
+    assert not torch.equal(averaged.ctrl.mean[0].weight, live["ctrl.mean.0.weight"])
+    result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--set", "ema_decay=1"])
+    assert result.exit_code == 2 and "ema_decay must lie between 0 and 1" in result.output

@@ -8,6 +8,7 @@ checkpoints (safetensors, with the resolved config and the feature layout).
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
@@ -26,6 +27,7 @@ from racon.env.goals import GoalConfig
 from racon.env.observations import DISC_STATE_DIM
 from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import local_retriever
+from racon.rl.averaging import update_average
 from racon.rl.discriminator import discriminator_loss, prior_reward
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
@@ -88,6 +90,10 @@ class TrainConfig:
     # Weights-only copies kept every so many seconds of training time (snapshots/), so a run
     # can be evaluated along the way and compared with others at equal budgets.
     snapshot_every_s: float | None = None
+    # An exponential moving average of both policies' weights, per iteration (null: none).
+    # Training never reads it; checkpoints carry it, and each snapshot is also written with
+    # the averaged policies in place of the live ones (averaged/), to evaluate side by side.
+    ema_decay: float | None = None
     out_dir: str = "runs"
     torch_threads: int = 2
 
@@ -96,6 +102,10 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive (or null), not {value}")
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ValueError(
+                f"ema_decay must lie between 0 and 1 (or be null), not {self.ema_decay}"
+            )
 
 
 # --- configs ------------------------------------------------------------------------------
@@ -200,6 +210,13 @@ class Trainer:
             [*self.retr.parameters(), *self.retr_critic.parameters()], lr=cfg.ppo.lr
         )
         self.opt_disc = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc.lr)
+        # The averaged policies start as copies (drawing no random numbers, so a run with
+        # them is the same run as one without).
+        self.averaged = (
+            {"ctrl": copy.deepcopy(self.ctrl), "retr": copy.deepcopy(self.retr)}
+            if cfg.ema_decay is not None
+            else {}
+        )
         self.iteration = 0
         self.samples = 0
         self.wall_s = 0.0
@@ -214,10 +231,14 @@ class Trainer:
             "retr": self.retr,
             "retr_critic": self.retr_critic,
             "disc": self.disc,
+            **{f"averaged_{k}": m for k, m in self.averaged.items()},
         }
 
     def save(self, name: str = "last") -> Path:
         path = self._write_weights(self.run_dir / f"{name}.safetensors")
+        if self.averaged:
+            (self.run_dir / "averaged").mkdir(exist_ok=True)
+            self._write_weights(self.run_dir / "averaged" / path.name, serve_averaged=True)
         opt = {
             k: o.state_dict()
             for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
@@ -227,15 +248,25 @@ class Trainer:
         return path
 
     def snapshot(self) -> Path:
-        """Keep this iteration's weights (no optimiser state) under snapshots/."""
+        """Keep this iteration's weights (no optimiser state) under snapshots/, and a copy
+        serving the averaged policies under averaged/ when the run keeps an average."""
+        name = f"it{self.iteration:05d}.safetensors"
+        if self.averaged:
+            (self.run_dir / "averaged").mkdir(exist_ok=True)
+            self._write_weights(self.run_dir / "averaged" / name, serve_averaged=True)
         folder = self.run_dir / "snapshots"
         folder.mkdir(exist_ok=True)
-        return self._write_weights(folder / f"it{self.iteration:05d}.safetensors")
+        return self._write_weights(folder / name)
 
-    def _write_weights(self, path: Path) -> Path:
+    def _write_weights(self, path: Path, serve_averaged: bool = False) -> Path:
+        modules = self.modules()
+        if serve_averaged:
+            # The averaged policies under the names a served policy is loaded from.
+            modules = {k: m for k, m in modules.items() if not k.startswith("averaged_")}
+            modules.update(self.averaged)
         tensors = {
             f"{m}.{k}": v.detach().contiguous()
-            for m, mod in self.modules().items()
+            for m, mod in modules.items()
             for k, v in mod.state_dict().items()
         }
         meta = {
@@ -255,9 +286,11 @@ class Trainer:
 
         tensors = load_file(str(path))
         for m, mod in self.modules().items():
-            mod.load_state_dict(
-                {k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")}
-            )
+            state = {k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")}
+            if m.startswith("averaged_") and not state:
+                # A checkpoint written without an average: start it from the loaded policy.
+                state = self.modules()[m.removeprefix("averaged_")].state_dict()
+            mod.load_state_dict(state)
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata()
         self.iteration = int(meta["iteration"])
@@ -392,6 +425,8 @@ class Trainer:
             loss.backward()
             self.opt_disc.step()
         stats.update(dstats)
+        for name, average in self.averaged.items():
+            update_average(average, getattr(self, name), cfg.ema_decay)
         elapsed = time.perf_counter() - t0
         self.iteration += 1
         self.samples += T * N
