@@ -35,6 +35,21 @@ def test_error_after_steps_measures_time_since_change():
     np.testing.assert_allclose(err, [1.0, 0.5, 0.0])
 
 
+def test_velocity_error_by_speed_separates_a_slow_top_speed_from_the_rest():
+    # Two episodes along x: one asked for 1 m/s and running it, one asked for 3 m/s and
+    # running 2 m/s, which ends (not alive) at its last step.
+    commanded = np.zeros((3, 2, 2))
+    commanded[:, 0, 0], commanded[:, 1, 0] = 1.0, 3.0
+    actual = np.zeros((3, 2, 2))
+    actual[:, 0, 0], actual[:, 1, 0] = 1.0, [2.0, 2.0, 9.0]
+    alive = np.array([[True, True], [True, True], [True, False]])
+    bands = metrics.velocity_error_by_speed(commanded, actual, alive, band_mps=0.5)
+    assert [b["speed_mps"] for b in bands] == [[1.0, 1.5], [3.0, 3.5]]
+    assert [b["steps"] for b in bands] == [3, 2]
+    assert [b["mve_mps"] for b in bands] == pytest.approx([0.0, 1.0])
+    assert [b["speed_minus_commanded_mps"] for b in bands] == pytest.approx([0.0, -1.0])
+
+
 def test_steps_since_goal_change_counts_from_the_last_speed_or_turn():
     speed = np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0]])
     direction = np.zeros((4, 3))
@@ -254,11 +269,16 @@ def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
     assert "| Real motion (locomotion) | – | – | – | 0.70 | 0.10 | 5.00 |" in page
     assert (tmp_path / "docs" / "img" / "results_speed_response.png").stat().st_size > 1000
     assert "one training budget" not in page  # one method measured: nothing to compare
+    assert "by commanded speed" not in page  # a file from before the speed bands
 
     # AMP measured after 6 M samples; RACon's final checkpoint trained longer, but one of its
     # snapshots (in curves/racon, the same run) sits at the same budget.
     (results / "eval" / "amp").mkdir()
+    band = {"speed_mps": [3.0, 3.5], "steps": 10, "mve_mps": 1.25,
+            "speed_minus_commanded_mps": -1.1,
+            "reference": {"mve_mps": 0.5, "speed_minus_commanded_mps": 0.2}}  # fmt: skip
     final = {**result, "trained": {"samples": 12_000_000, "wall_s": 3600.0}}
+    final["mve_by_commanded_speed"] = [band]
     (results / "eval" / "racon" / "speed_steps.json").write_text(json.dumps(final))
     snap = {**result, "trate": 0.5, "trained": {"samples": 6_000_000, "wall_s": 1800.0}}
     (results / "curves" / "racon").mkdir(parents=True)
@@ -269,6 +289,9 @@ def test_report_builds_tables_from_result_files_and_marks_gaps(tmp_path):
     assert "6.00 M samples" in page
     assert "| RACon | 6.00 | 0.50 | 0.55 | 50 % | 97 % | 3.21 |" in page
     assert "| AMP | 6.00 | 0.56 | 0.55 | 70 % | 97 % | 3.21 |" in page
+    assert "| Method | | 3–3.5 m/s |" in page
+    assert "| RACon | character | 1.25 (-1.10) |" in page
+    assert "| | its reference | 0.50 (+0.20) |" in page
     assert (tmp_path / "docs" / "img" / "results_eval_curves.png").stat().st_size > 1000
 
 

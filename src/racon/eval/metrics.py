@@ -16,6 +16,31 @@ def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray)
     return float(err[alive].mean()) if alive.any() else float("nan")
 
 
+def velocity_error_by_speed(
+    commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray, band_mps: float = 0.5
+) -> list[dict]:
+    """MVE per band of commanded speed, with the mean signed speed difference (actual minus
+    commanded): whether a character's error comes from running too slowly at the top speeds
+    or from everywhere. commanded, actual (T, N, 2); alive (T, N). Bands without a step are
+    left out."""
+    goal_speed = np.linalg.norm(commanded, axis=-1)
+    err = np.linalg.norm(commanded - actual, axis=-1)
+    diff = np.linalg.norm(actual, axis=-1) - goal_speed
+    band = np.floor(goal_speed / band_mps + 1e-9).astype(int)
+    out = []
+    for b in np.unique(band[alive]):
+        m = alive & (band == b)
+        out.append(
+            {
+                "speed_mps": [round(b * band_mps, 3), round((b + 1) * band_mps, 3)],
+                "steps": int(m.sum()),
+                "mve_mps": float(err[m].mean()),
+                "speed_minus_commanded_mps": float(diff[m].mean()),
+            }
+        )
+    return out
+
+
 def termination_rate(fell: np.ndarray) -> float:
     """TRate: share of episodes that ended in a fall. fell (E,) bool."""
     return float(np.mean(fell)) if fell.size else float("nan")

@@ -231,6 +231,36 @@ def table2(methods: list[Method], results: dict) -> list[str]:
     return rows
 
 
+def speed_band_table(methods: list[Method], results: dict) -> list[str]:
+    """Per band of commanded speed: each method's MVE and how much faster (+) or slower (-)
+    than asked it moved, and the same for the reference it followed. Files written before
+    session 15 did not measure it; their methods are left out (empty: no section)."""
+    measured = [
+        (m, r["mve_by_commanded_speed"])
+        for m in methods
+        if "mve_by_commanded_speed" in (r := results.get(m.name, {}).get("speed_steps", {}))
+    ]
+    if not measured:
+        return []
+    bands = sorted({tuple(b["speed_mps"]) for _, rows in measured for b in rows})
+    rows = [
+        "| Method | | " + " | ".join(f"{lo:g}–{hi:g} m/s" for lo, hi in bands) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in bands) + " |",
+    ]
+    for m, found in measured:
+        by_band = {tuple(b["speed_mps"]): b for b in found}
+        for who, pick in (("character", lambda b: b), ("its reference", lambda b: b["reference"])):
+            cells = [
+                f"{fmt(pick(b)['mve_mps'])} ({pick(b)['speed_minus_commanded_mps']:+.2f})"
+                if (b := by_band.get(band))
+                else "–"
+                for band in bands
+            ]
+            label = m.label if who == "character" else ""
+            rows.append("| " + " | ".join([label, who, *cells]).lstrip() + " |")
+    return rows
+
+
 def _degrees(value) -> str:
     return "–" if value is None else f"{value:.0f}°"
 
@@ -462,6 +492,17 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
         "",
     ]
     lines += budget_section(methods, results_dir, results, img)
+    if bands := speed_band_table(methods, results):
+        lines += [
+            "## Velocity error by commanded speed (speed-steps course)",
+            "",
+            "MVE (m/s) over the steps whose commanded speed lies in each band, and in brackets"
+            " the mean of the speed reached minus the speed asked for (m/s): negative is"
+            " slower than asked.",
+            "",
+            *bands,
+            "",
+        ]
     if plot_speed_response(methods, results, img / "results_speed_response.png"):
         lines += [
             "## Fig. 6 analogue: response to speed steps",

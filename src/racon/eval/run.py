@@ -236,6 +236,16 @@ def score(
             ]
         ],
     }
+    # Where the error comes from: per band of commanded speed, the character and the
+    # reference it follows (a character slower than its reference at the top speeds).
+    result["mve_by_commanded_speed"] = [
+        {**own, "reference": {k: ref[k] for k in ("mve_mps", "speed_minus_commanded_mps")}}
+        for own, ref in zip(
+            metrics.velocity_error_by_speed(rec.commanded, rec.actual, rec.alive),
+            metrics.velocity_error_by_speed(rec.commanded, rec.reference, rec.alive),
+            strict=True,
+        )
+    ]
     # When the falls came: seconds after the last goal change (the start counts as one).
     result["falls_s_after_goal_change"] = [
         round(k / 30.0, 2)
