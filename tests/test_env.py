@@ -28,6 +28,26 @@ def test_prior_reward_is_eq5():
     )
 
 
+def test_the_root_velocity_term_compares_speeds_in_each_ones_heading_frame():
+    from racon.sim.humanoid import layout
+
+    n, nb = 3, layout().num_bodies
+    qpos, ref_qpos = np.zeros((n, 35)), np.zeros((n, 35))
+    qpos[:, 2] = ref_qpos[:, 2] = 0.9
+    ref_qpos[:, 3] = 1.0  # the reference faces +x
+    # Character 0 faces +y and runs along +y; 1 and 2 face +x. The reference runs 3 m/s.
+    qpos[0, 3], qpos[0, 6] = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    qpos[1:, 3] = 1.0
+    qvel, ref_qvel = np.zeros((n, 34)), np.zeros((n, 34))
+    ref_qvel[:, 0] = 3.0
+    qvel[0, 1], qvel[1, 0], qvel[2, 0] = 3.0, 2.0, -3.0
+    body = np.zeros((n, nb, 3))
+    scales = {"height": 1.0, "rot": 1.0, "avel": 1.0, "loc": 1.0, "pose": 1.0, "vel": 0.5}
+    terms = rewards.reference_terms(qpos, qvel, body, ref_qpos, ref_qvel, body, scales)
+    # As fast ahead as its reference whatever the heading; 1 m/s slower; running backwards.
+    np.testing.assert_allclose(terms["ref_vel"], np.exp(-0.5 * np.array([0.0, 1.0, 36.0])))
+
+
 def test_heading_frame_and_tilt_match_the_quaternion_definitions():
     # The written-out forms in the hot loop against their definitions: rotate by the
     # inverse heading, and world up rotated by the conjugate of the pelvis rotation.

@@ -69,6 +69,7 @@ class EnvConfig:
             "avel": 0.1,
             "loc": 20.0,
             "pose": 2.0,
+            "vel": 0.5,  # 1 m/s slower than the reference: 0.61; 2 m/s: 0.14
         }
     )
     goals: GoalConfig = field(default_factory=GoalConfig)

@@ -4,7 +4,8 @@ The control reward (paper eq. 3) is ``w_g r_g + w_ref r_ref + w_prior r_prior`` 
 reference reward of eq. 2 built from root height, root tilt (independent of yaw), root
 angular velocity in the root frame and end-effector positions relative to the root; a
 fifth term, the joint-angle pose error of DeepMimic and DReCon-style tracking, is measured
-too and weighted only by the tracking baseline's config. The
+too and weighted only by the tracking baseline's config, and a sixth, the root's horizontal
+velocity against the reference's, is measured and weighted by no shipped config. The
 retrieval reward (eq. 1) is ``w_g r~_g + w_prior r_prior`` with the goal term measured on
 the retrieved reference instead of the character.
 """
@@ -41,7 +42,10 @@ def reference_terms(
     ref_body_pos: np.ndarray,
     scales: dict[str, float],
 ) -> dict[str, np.ndarray]:
-    """The four terms of eq. 2, and the pose term, as exp(-scale * squared error)."""
+    """The four terms of eq. 2, and two more, as exp(-scale * squared error): the joint-angle
+    pose term, and the root's horizontal velocity, each in its own heading frame (eq. 2 has
+    no term for how fast the root moves: a character can match the reference's limbs
+    relative to its root while running slower than it)."""
     height = (qpos[:, 2] - ref_qpos[:, 2]) ** 2
     tilt = np.sum(
         (local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1
@@ -52,12 +56,16 @@ def reference_terms(
     theirs = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_body_pos[:, ee] - ref_qpos[:, None, :3])
     loc = np.sum((ours - theirs) ** 2, axis=(1, 2))
     pose = np.sum((qpos[:, ROOT_QPOS:] - ref_qpos[:, ROOT_QPOS:]) ** 2, axis=1)
+    ours_v = in_heading_frame(qpos[:, 3:ROOT_QPOS], qvel[:, None, :3])[:, 0, :2]
+    theirs_v = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_qvel[:, None, :3])[:, 0, :2]
+    vel = np.sum((ours_v - theirs_v) ** 2, axis=1)
     return {
         "ref_height": np.exp(-scales["height"] * height),
         "ref_rot": np.exp(-scales["rot"] * tilt),
         "ref_avel": np.exp(-scales["avel"] * avel),
         "ref_loc": np.exp(-scales["loc"] * loc),
         "ref_pose": np.exp(-scales["pose"] * pose),
+        "ref_vel": np.exp(-scales["vel"] * vel),
     }
 
 

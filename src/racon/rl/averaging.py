@@ -6,6 +6,10 @@ TRate between the 1.25 h and 2 h snapshots of racon_pb5d, docs/training.md). An 
 the recent weights is a cheap way to serve a policy from the middle of that path. Training
 never reads it: the rollouts and updates use the live weights, so a run with an average is
 the same run as one without.
+
+The average starts from the initial weights, whose share after ``t`` iterations is
+``decay ** t``: at 0.995, 10 % after 450 iterations and under 1 % after 920, so early
+snapshots of the average lag the live policy and late ones do not.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import torch
 
 from racon.env.racon_env import RaconEnv
 
-REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc", "ref_pose")
+REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc", "ref_pose", "ref_vel")
 STEP_KEYS = (
     "obs_r",
     "act_r",
