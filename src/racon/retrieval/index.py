@@ -159,6 +159,8 @@ class HnswIndex:
 
     def search(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         q = _as_queries(queries, self.dim, k, self._size)
+        # hnswlib starts its threads on every call: on 2 cores, two threads search 16 queries
+        # in 0.72x one's time and 8 in the same time (benchmarks/search_threads.py).
         threads = 1 if q.shape[0] < 16 else self._threads
         # hnswlib searches with max(ef, k) candidates, so a large k needs no set_ef (which
         # would race with concurrent searches).
