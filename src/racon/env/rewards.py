@@ -52,13 +52,21 @@ def reference_terms(
     )
     avel = np.sum((qvel[:, 3:6] - ref_qvel[:, 3:6]) ** 2, axis=1)
     ee = layout().body_indices(END_EFFECTORS)
-    ours = in_heading_frame(qpos[:, 3:ROOT_QPOS], body_pos[:, ee] - qpos[:, None, :3])
-    theirs = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_body_pos[:, ee] - ref_qpos[:, None, :3])
-    loc = np.sum((ours - theirs) ** 2, axis=(1, 2))
+    # End effectors relative to the root, and the root's velocity last, each turned into
+    # its own heading frame in one call (one heading per character, not two).
+    ours = in_heading_frame(
+        qpos[:, 3:ROOT_QPOS],
+        np.concatenate([body_pos[:, ee] - qpos[:, None, :3], qvel[:, None, :3]], axis=1),
+    )
+    theirs = in_heading_frame(
+        ref_qpos[:, 3:ROOT_QPOS],
+        np.concatenate(
+            [ref_body_pos[:, ee] - ref_qpos[:, None, :3], ref_qvel[:, None, :3]], axis=1
+        ),
+    )
+    loc = np.sum((ours[:, :-1] - theirs[:, :-1]) ** 2, axis=(1, 2))
     pose = np.sum((qpos[:, ROOT_QPOS:] - ref_qpos[:, ROOT_QPOS:]) ** 2, axis=1)
-    ours_v = in_heading_frame(qpos[:, 3:ROOT_QPOS], qvel[:, None, :3])[:, 0, :2]
-    theirs_v = in_heading_frame(ref_qpos[:, 3:ROOT_QPOS], ref_qvel[:, None, :3])[:, 0, :2]
-    vel = np.sum((ours_v - theirs_v) ** 2, axis=1)
+    vel = np.sum((ours[:, -1, :2] - theirs[:, -1, :2]) ** 2, axis=1)
     return {
         "ref_height": np.exp(-scales["height"] * height),
         "ref_rot": np.exp(-scales["rot"] * tilt),
