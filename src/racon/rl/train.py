@@ -236,9 +236,7 @@ class Trainer:
 
     def save(self, name: str = "last") -> Path:
         path = self._write_weights(self.run_dir / f"{name}.safetensors")
-        if self.averaged:
-            (self.run_dir / "averaged").mkdir(exist_ok=True)
-            self._write_weights(self.run_dir / "averaged" / path.name, serve_averaged=True)
+        self._write_averaged(path.name)
         opt = {
             k: o.state_dict()
             for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
@@ -251,12 +249,16 @@ class Trainer:
         """Keep this iteration's weights (no optimiser state) under snapshots/, and a copy
         serving the averaged policies under averaged/ when the run keeps an average."""
         name = f"it{self.iteration:05d}.safetensors"
-        if self.averaged:
-            (self.run_dir / "averaged").mkdir(exist_ok=True)
-            self._write_weights(self.run_dir / "averaged" / name, serve_averaged=True)
+        self._write_averaged(name)
         folder = self.run_dir / "snapshots"
         folder.mkdir(exist_ok=True)
         return self._write_weights(folder / name)
+
+    def _write_averaged(self, name: str) -> None:
+        """A copy serving the averaged policies, as averaged/NAME, when the run keeps one."""
+        if self.averaged:
+            (self.run_dir / "averaged").mkdir(exist_ok=True)
+            self._write_weights(self.run_dir / "averaged" / name, serve_averaged=True)
 
     def _write_weights(self, path: Path, serve_averaged: bool = False) -> Path:
         modules = self.modules()
