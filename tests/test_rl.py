@@ -263,6 +263,26 @@ def test_bad_override_is_a_clear_error(tmp_path):
     assert load_train_config(None, ["ppo.lr=3e-4", "snapshot_every_s=1e3"]).ppo.lr == 3e-4
 
 
+def test_an_override_of_one_weight_keeps_the_other_defaults_of_its_table():
+    shipped = load_train_config("configs/train/racon.yaml")
+    cfg = load_train_config("configs/train/racon.yaml", ["rewards.ref_terms.ref_vel=0.2"])
+    assert cfg.rewards.ref_terms == {**shipped.rewards.ref_terms, "ref_vel": 0.2}
+    assert shipped.rewards.ref_terms["ref_loc"] == 0.4  # the default it must not lose
+    # A zero turns a default term off; scales and goal ranges merge the same way.
+    cfg = load_train_config(
+        None,
+        [
+            "rewards.ref_terms.ref_loc=0",
+            "env.ref_scales.vel=1.0",
+            "env.goals.speed_mps.zombie=[0, 1]",
+        ],
+    )
+    assert cfg.rewards.ref_terms["ref_loc"] == 0.0 and cfg.rewards.ref_terms["ref_rot"] == 0.3
+    assert cfg.env.ref_scales["vel"] == 1.0 and cfg.env.ref_scales["loc"] == 20.0
+    assert cfg.env.goals.speed_mps["zombie"] == [0, 1]
+    assert cfg.env.goals.speed_mps["locomotion"] == (0.0, 4.0)
+
+
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]
 
 

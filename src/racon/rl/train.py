@@ -121,7 +121,8 @@ _NESTED = {
 
 def _from_dict(cls, data: dict):
     kwargs = {}
-    types = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    types = {name: str(f.type) for name, f in fields.items()}
     for key, value in data.items():
         if key not in types:
             raise ValueError(f"{cls.__name__} has no setting '{key}'")
@@ -132,6 +133,11 @@ def _from_dict(cls, data: dict):
                 raise ValueError(f"{cls.__name__}.{key} must be a number, not {value!r}") from None
         if key in _NESTED and isinstance(value, dict):
             value = _from_dict(_NESTED[key], value)
+        elif isinstance(value, dict) and types[key] == "dict":
+            # A table of weights or scales names the entries it changes; the others keep
+            # their defaults (``--set rewards.ref_terms.ref_vel=0.2`` adds one weight, it
+            # does not zero the rest). A zero weight turns a default term off.
+            value = {**fields[key].default_factory(), **value}
         elif isinstance(value, list) and key in ("databases", "database_probs"):
             value = tuple(value)
         kwargs[key] = value
