@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from racon.cli import app
 from racon.database import registry
-from racon.database.build import BuildConfig, SourceSpec, build_database
+from racon.database.build import BuildConfig, SourceSpec, build_database, load_config
 from racon.database.clipdb import ClipDatabase, DatabaseError
 from racon.database.features import LOCOMOTION_V1
 
@@ -79,6 +79,20 @@ def test_other_format_version_is_refused(tmp_path):
     (folder / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DatabaseError, match="format version 99"):
         ClipDatabase.load(folder)
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("name", ["locomotion", "cartwheel", "zombie"])
+def test_committed_default_is_what_its_config_builds(mocap, name):
+    """data/databases must be what the code and the config make of the sources today (until
+    session 16 the cartwheel and zombie folders were left from an earlier pipeline)."""
+    built = build_database(load_config(f"configs/databases/{name}.yaml"))
+    committed = ClipDatabase.load(registry.default_dir() / name)
+    assert [m["name"] for m in built.manifest["motions"]] == [
+        m["name"] for m in committed.manifest["motions"]
+    ]
+    for field in ("qpos", "motion_start", "clip_start", "clip_motion", "keys", "key_mean"):
+        np.testing.assert_array_equal(getattr(built, field), getattr(committed, field), field)
 
 
 @pytest.mark.shared_data

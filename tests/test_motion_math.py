@@ -10,6 +10,8 @@ from racon.motion import quat
 from racon.motion.joint_angles import angles_to_local_quats, local_quats_to_angles
 from racon.motion.mirror import mirror_qpos
 from racon.motion.motion import motion_from_qpos
+from racon.motion.pipeline import MAX_LIMIT_EXCESS_DEG, glitch_free_segments
+from racon.motion.pose import PoseSequence
 from racon.sim.humanoid import forward_kinematics, layout
 
 RNG = np.random.default_rng(3)
@@ -108,3 +110,28 @@ def test_rotate_z_is_the_rotation_by_the_yaw_quaternion():
     np.testing.assert_allclose(
         quat.rotate_z(np.pi / 2, np.array([1.0, 0.0, 2.0])), [0, 1, 2], atol=1e-12
     )
+
+
+def test_poses_far_beyond_a_joint_limit_are_cut_like_glitches():
+    """A foot turned slowly from 0° to 150° about the ankle's x hinge (limit 45°): the frames
+    more than 45° past the limit (beyond 90°) are cut, those before are kept, and a turn
+    this slow is no glitch."""
+    lay = layout()
+    frames = 61
+    angle = np.radians(np.linspace(0.0, 150.0, frames))  # 2.5° per frame at 30 fps
+    local = np.zeros((frames, lay.num_bodies, 4))
+    local[..., 0] = 1.0
+    foot = lay.body_index("left_foot")
+    local[:, foot] = np.stack([np.cos(angle / 2), np.sin(angle / 2), 0 * angle, 0 * angle], -1)
+    pose = PoseSequence(
+        name="turning_foot",
+        source="synthetic",
+        source_format="test",
+        times=np.arange(frames) / 30.0,
+        root_pos=np.tile([0.0, 0.0, 0.9], (frames, 1)),
+        local_quats=local,
+    )
+    limit = np.degrees(lay.upper[lay.joint_names.index("left_ankle_x")])
+    fits = np.degrees(angle) <= limit + MAX_LIMIT_EXCESS_DEG
+    assert glitch_free_segments(pose) == [(0, int(fits.sum()))]
+    assert 0 < fits.sum() < frames  # both kinds of frame are present

@@ -24,7 +24,11 @@ AXIS_LETTERS = {(1, 0, 0): "X", (0, 1, 0): "Y", (0, 0, 1): "Z"}
 class Angles:
     values: np.ndarray  # (T, 28) radians, within the joint limits
     clamped_fraction: float  # share of (frame, dof) values that were outside the limits
-    worst_excess_rad: float  # the largest distance of a raw angle beyond its limit
+    frame_excess_rad: np.ndarray  # (T,) each frame's largest raw angle beyond a limit, radians
+
+    @property
+    def worst_excess_rad(self) -> float:
+        return float(self.frame_excess_rad.max(initial=0.0))
 
 
 def _sequence(axes: np.ndarray) -> str:
@@ -59,7 +63,7 @@ def local_quats_to_angles(local: np.ndarray, layout: HumanoidLayout) -> Angles:
     return Angles(
         values=clipped,
         clamped_fraction=float(np.mean(excess > 1e-9)),
-        worst_excess_rad=float(excess.max(initial=0.0)),
+        frame_excess_rad=excess.max(axis=1, initial=0.0),
     )
 
 

@@ -1,7 +1,8 @@
 """From an importer's pose sequence to clean 30 fps motions of the humanoid.
 
 The same steps for every source, so every database is built alike:
-1. split at capture glitches (a frame where the pose jumps faster than a body can move);
+1. split at capture glitches (a frame where the pose jumps faster than a body can move),
+   and cut out poses the humanoid's joints cannot take at all;
 2. resample to the target rate;
 3. decompose local rotations into hinge angles, clamped to the joint limits;
 4. forward kinematics, then a floor fit per clip so the character stands on the floor
@@ -27,6 +28,12 @@ from racon.sim.humanoid import FEET, ROOT_QPOS, forward_kinematics, layout
 MAX_BODY_TURN_RAD_S = 40.0
 MAX_ROOT_SPEED_M_S = 15.0
 MIN_DURATION_S = 0.5
+# A source pose that puts a joint this far beyond the humanoid's limit is a failed skeleton
+# solve, not a pose: after the cartwheel of CMU 90_03 the left foot stays turned 135° past
+# its ankle's range for seconds. Clamping would make such a limb another pose, so these
+# frames are cut out like glitches. Every other clip of the default databases stays within
+# 5° of the limits.
+MAX_LIMIT_EXCESS_DEG = 45.0
 # Floor fit: frames whose lowest body point is within CONTACT_BAND_M of the lowest point
 # within CONTACT_WINDOW_S around them count as touching the floor; a line through their
 # heights over time gives the floor (a flight phase of a jump or cartwheel is never the
@@ -42,13 +49,20 @@ FLAT_NONE_M = 0.05
 
 
 def glitch_free_segments(pose: PoseSequence) -> list[tuple[int, int]]:
-    """[start, stop) frame ranges between glitches."""
+    """[start, stop) frame ranges between glitches, without the frames no humanoid pose fits."""
     dt = np.diff(pose.times)
     turn = quat.angle_between(pose.local_quats[1:], pose.local_quats[:-1]).max(axis=1) / dt
     speed = np.linalg.norm(np.diff(pose.root_pos, axis=0), axis=1) / dt
     bad = np.flatnonzero((turn > MAX_BODY_TURN_RAD_S) | (speed > MAX_ROOT_SPEED_M_S))
     cuts = [0, *(bad + 1).tolist(), pose.num_frames]
-    return [(a, b) for a, b in itertools.pairwise(cuts) if b > a]
+    excess = local_quats_to_angles(pose.local_quats, layout()).frame_excess_rad
+    fits = excess <= np.radians(MAX_LIMIT_EXCESS_DEG)
+    segments = []
+    for a, b in itertools.pairwise(cuts):
+        # Runs of fitting frames within [a, b): edges where ``fits`` turns on or off.
+        edges = np.flatnonzero(np.diff(np.concatenate([[False], fits[a:b], [False]]).astype(int)))
+        segments += [(a + int(lo), a + int(hi)) for lo, hi in edges.reshape(-1, 2)]
+    return segments
 
 
 def pose_to_motions(
