@@ -50,16 +50,33 @@ def test_velocity_error_by_speed_separates_a_slow_top_speed_from_the_rest():
     assert [b["speed_minus_commanded_mps"] for b in bands] == pytest.approx([0.0, -1.0])
 
 
-def test_steps_since_goal_change_counts_from_the_last_speed_or_turn():
+def test_the_goal_change_before_a_fall_is_the_last_speed_step_or_turn():
     speed = np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0]])
     direction = np.zeros((4, 3))
-    direction[3:, 0] = 1.0  # episode 0 turns at step 3, episode 1 speeds up at step 1
+    direction[3:, 0] = -3.0  # episode 0 turns at step 3, episode 1 speeds up at step 1
     at = np.array([3, 3, -1])  # episode 2 never fell
-    np.testing.assert_array_equal(metrics.steps_since_goal_change(speed, direction, at), [0, 2])
-    # Before any change, the count runs from the course's start.
-    np.testing.assert_array_equal(
-        metrics.steps_since_goal_change(speed, direction, np.array([2, -1, 2])), [2, 2]
+    first, second = metrics.goal_changes_before(speed, direction, at)
+    assert first == {
+        "episode": 0,
+        "steps_since": 0,
+        "speed_before_mps": 1.0,
+        "speed_after_mps": 1.0,
+        "turn_deg": pytest.approx(-np.degrees(3.0)),
+    }
+    assert (second["episode"], second["steps_since"]) == (1, 2)
+    assert (second["speed_before_mps"], second["speed_after_mps"], second["turn_deg"]) == (
+        1.0,
+        2.0,
+        0.0,
     )
+    # A turn across ±180° is the short way round (from 170° to -170° is 20° left).
+    direction[3:, 0] = np.radians(-170.0)
+    direction[:3, 0] = np.radians(170.0)
+    assert metrics.goal_changes_before(speed, direction, at)[0]["turn_deg"] == pytest.approx(20.0)
+    # Before any change, the count runs from the course's start, which has no "before".
+    start = metrics.goal_changes_before(speed, direction, np.array([2, -1, 2]))
+    assert [(f["episode"], f["steps_since"]) for f in start] == [(0, 2), (2, 2)]
+    assert start[1]["speed_before_mps"] is None and start[1]["turn_deg"] is None
 
 
 def test_tilt_is_measured_from_upright_and_peaks_only_while_alive():

@@ -74,6 +74,9 @@ def test_eval_plugs_zombie_in_through_post_databases(tmp_path):
     # Both start upright, and the frames carry the reference they follow: its tilt is measured.
     assert 0.0 <= report["segments"][0]["reference_tilt_max_deg_median"] < 90.0
     assert report["episodes"] == 2 and 0.0 <= report["trate"] <= 1.0
+    # One record per fall, with the goal change it came after.
+    assert len(report["falls"]) == round(report["trate"] * report["episodes"])
+    assert all(0 <= f["s_after_goal_change"] <= f["at_s"] <= 3.0 for f in report["falls"])
     assert report["mve_mps"] is not None and report["mve_reference_mps"] is None
     assert report["policy_version"] == load_policy(SHIPPED).version  # the physics policy served
 

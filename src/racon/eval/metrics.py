@@ -84,13 +84,15 @@ def error_after_steps(
         return total / count
 
 
-def steps_since_goal_change(
+def goal_changes_before(
     commanded_speed: np.ndarray, commanded_direction: np.ndarray, at: np.ndarray
-) -> np.ndarray:
-    """For each episode ``n`` with ``at[n] >= 0`` (a step, e.g. of its fall): the steps since
-    its commanded speed or direction last changed, the course's start counting as a change.
-    (T, E) commands, at (E,) -> (K,) in episode order. Falls cluster after goal changes
-    when the character cannot follow the reference that a new goal retrieves."""
+) -> list[dict]:
+    """For each episode ``n`` with ``at[n] >= 0`` (a step, e.g. of its fall), in episode
+    order: the last change of its commanded speed or direction at or before that step (the
+    course's start counting as one), as ``episode``, ``steps_since``, ``speed_before_mps``,
+    ``speed_after_mps`` and ``turn_deg`` (signed, left positive; both None at the start).
+    (T, E) commands, at (E,). Falls cluster after goal changes when the character cannot
+    follow the reference that a new goal retrieves; which changes, says where to look."""
     changed = np.zeros(commanded_speed.shape, dtype=bool)
     changed[0] = True
     changed[1:] = (np.diff(commanded_speed, axis=0) != 0) | (
@@ -98,9 +100,22 @@ def steps_since_goal_change(
     )
     out = []
     for n in np.flatnonzero(at >= 0):
-        last = np.flatnonzero(changed[: at[n] + 1, n])[-1]
-        out.append(at[n] - last)
-    return np.array(out, dtype=np.int64)
+        last = int(np.flatnonzero(changed[: at[n] + 1, n])[-1])
+        before = None if last == 0 else last - 1
+        turn = None
+        if before is not None:
+            delta = commanded_direction[last, n] - commanded_direction[before, n]
+            turn = float(np.degrees((delta + np.pi) % (2 * np.pi) - np.pi))
+        out.append(
+            {
+                "episode": int(n),
+                "steps_since": int(at[n] - last),
+                "speed_before_mps": None if before is None else float(commanded_speed[before, n]),
+                "speed_after_mps": float(commanded_speed[last, n]),
+                "turn_deg": turn,
+            }
+        )
+    return out
 
 
 def tilt_from_upright_deg(root_quat: np.ndarray) -> np.ndarray:

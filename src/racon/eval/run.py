@@ -215,6 +215,10 @@ def evaluate(
     return score(rec, course, dbs, seed, encoder_path)
 
 
+def _rounded(x: float | None, digits: int) -> float | None:
+    return None if x is None else round(x, digits)
+
+
 def score(
     rec: Recording, course: Course, dbs: dict, seed: int = 0, encoder_path: Path | None = None
 ) -> dict:
@@ -246,10 +250,20 @@ def score(
             strict=True,
         )
     ]
-    # When the falls came: seconds after the last goal change (the start counts as one).
-    result["falls_s_after_goal_change"] = [
-        round(k / 30.0, 2)
-        for k in metrics.steps_since_goal_change(course.speed, course.direction, rec.fell_at)
+    # When the falls came: seconds after the last goal change (the start counts as one),
+    # and which change it was.
+    falls = metrics.goal_changes_before(course.speed, course.direction, rec.fell_at)
+    result["falls_s_after_goal_change"] = [round(f["steps_since"] / 30.0, 2) for f in falls]
+    result["falls"] = [
+        {
+            "episode": f["episode"],
+            "at_s": round(float(rec.fell_at[f["episode"]]) / 30.0, 2),
+            "s_after_goal_change": round(f["steps_since"] / 30.0, 2),
+            "speed_before_mps": _rounded(f["speed_before_mps"], 2),
+            "speed_after_mps": round(f["speed_after_mps"], 2),
+            "turn_deg": _rounded(f["turn_deg"], 1),
+        }
+        for f in falls
     ]
     dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
     ref_tilt = metrics.tilt_from_upright_deg(rec.ref_qpos[..., 3:ROOT_QPOS])
