@@ -316,6 +316,29 @@ def _trained(samples: int, trate: float) -> dict:
     return {"trained": {"samples": samples, "wall_s": samples / 4000}, "trate": trate, "len": 0.9}
 
 
+def test_falls_are_counted_by_the_goal_change_before_them():
+    from racon.eval.report import FALL_KINDS, Method, fall_kind, falls_table
+
+    def fall(before, after, turn, s=1.0):
+        return {"speed_before_mps": before, "speed_after_mps": after, "turn_deg": turn,
+                "s_after_goal_change": s}  # fmt: skip
+
+    start, turn, up, down, small = FALL_KINDS
+    assert fall_kind(fall(None, 2.0, None)) == start
+    assert fall_kind(fall(1.0, 3.0, -75.0)) == turn  # a turn first, whatever the speed did
+    assert fall_kind(fall(1.0, 1.6, 59.0)) == up
+    assert fall_kind(fall(3.0, 2.4, 10.0)) == down
+    assert fall_kind(fall(2.0, 2.3, 30.0)) == small
+    m = Method("racon", "RACon", "method", "c.yaml", "m.safetensors")
+    old = Method("amp", "AMP", "baseline", "a.yaml", "a.safetensors")
+    falls = [fall(1.0, 3.0, 90.0, 0.5), fall(1.0, 3.0, 0.0, 1.5), fall(1.0, 3.0, 0.0, 2.5)]
+    results = {"racon": {"speed_steps": {"falls": falls}}, "amp": {"speed_steps": {}}}
+    header, _, row = falls_table([m, old], results)  # AMP's file predates the records
+    assert header.startswith("| Method | falls | at the start |")
+    assert row == "| RACon | 3 | 0 | 1 | 2 | 0 | 0 | 1.50 |"
+    assert falls_table([old], results) == []
+
+
 def test_common_budget_is_the_least_that_every_method_reached():
     from racon.eval.report import at_budget, common_budget
 

@@ -24,6 +24,7 @@ import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from statistics import median
 
 import yaml
 
@@ -258,6 +259,52 @@ def speed_band_table(methods: list[Method], results: dict) -> list[str]:
             ]
             label = m.label if who == "character" else ""
             rows.append("| " + " | ".join([label, who, *cells]).lstrip() + " |")
+    return rows
+
+
+FALL_KINDS = (
+    "at the start",
+    "after a turn of 60° or more",
+    "after speeding up",
+    "after slowing down",
+    "after a small change",
+)
+
+
+def fall_kind(fall: dict) -> str:
+    """Which of FALL_KINDS a fall (one entry of a result's ``falls``) came after: a turn of
+    60° or more first, whatever the speeds did; then a speed step of 0.5 m/s or more."""
+    if fall["speed_before_mps"] is None:
+        return FALL_KINDS[0]
+    if abs(fall["turn_deg"]) >= 60.0:
+        return FALL_KINDS[1]
+    step = fall["speed_after_mps"] - fall["speed_before_mps"]
+    if step >= 0.5:
+        return FALL_KINDS[2]
+    if step <= -0.5:
+        return FALL_KINDS[3]
+    return FALL_KINDS[4]
+
+
+def falls_table(methods: list[Method], results: dict) -> list[str]:
+    """Per method, its speed-steps falls by the goal change they came after, with the
+    median seconds since that change. Files written before session 16 have no ``falls``."""
+    measured = [
+        (m, r["falls"])
+        for m in methods
+        if "falls" in (r := results.get(m.name, {}).get("speed_steps", {}))
+    ]
+    if not measured:
+        return []
+    rows = [
+        "| Method | falls | " + " | ".join(FALL_KINDS) + " | median s after the change |",
+        "| --- | --- | " + " | ".join("---" for _ in FALL_KINDS) + " | --- |",
+    ]
+    for m, falls in measured:
+        kinds = [fall_kind(f) for f in falls]
+        after = fmt(median(f["s_after_goal_change"] for f in falls)) if falls else "–"
+        counts = [str(kinds.count(k)) for k in FALL_KINDS]
+        rows.append(f"| {m.label} | {len(falls)} | " + " | ".join(counts) + f" | {after} |")
     return rows
 
 
@@ -501,6 +548,17 @@ def build(results_dir: Path, out: Path, root: Path) -> Path:
             " slower than asked.",
             "",
             *bands,
+            "",
+        ]
+    if falls := falls_table(methods, results):
+        lines += [
+            "## Falls on the speed-steps course, by the goal change before them",
+            "",
+            "Each fall counted once: after a turn of the stick by 60° or more (whatever the"
+            " speed did), else after a speed step of 0.5 m/s or more, else after a smaller"
+            " change; the course's start counts as a change.",
+            "",
+            *falls,
             "",
         ]
     if plot_speed_response(methods, results, img / "results_speed_response.png"):
