@@ -232,15 +232,19 @@ def table2(methods: list[Method], results: dict) -> list[str]:
     return rows
 
 
+def _speed_steps_field(methods: list[Method], results: dict, key: str) -> list[tuple]:
+    """(method, value) for the methods whose speed-steps result has ``key`` (files written
+    before a figure was measured lack it)."""
+    return [
+        (m, r[key]) for m in methods if key in (r := results.get(m.name, {}).get("speed_steps", {}))
+    ]
+
+
 def speed_band_table(methods: list[Method], results: dict) -> list[str]:
     """Per band of commanded speed: each method's MVE and how much faster (+) or slower (-)
     than asked it moved, and the same for the reference it followed. Files written before
     session 15 did not measure it; their methods are left out (empty: no section)."""
-    measured = [
-        (m, r["mve_by_commanded_speed"])
-        for m in methods
-        if "mve_by_commanded_speed" in (r := results.get(m.name, {}).get("speed_steps", {}))
-    ]
+    measured = _speed_steps_field(methods, results, "mve_by_commanded_speed")
     if not measured:
         return []
     bands = sorted({tuple(b["speed_mps"]) for _, rows in measured for b in rows})
@@ -289,11 +293,7 @@ def fall_kind(fall: dict) -> str:
 def falls_table(methods: list[Method], results: dict) -> list[str]:
     """Per method, its speed-steps falls by the goal change they came after, with the
     median seconds since that change. Files written before session 16 have no ``falls``."""
-    measured = [
-        (m, r["falls"])
-        for m in methods
-        if "falls" in (r := results.get(m.name, {}).get("speed_steps", {}))
-    ]
+    measured = _speed_steps_field(methods, results, "falls")
     if not measured:
         return []
     rows = [
