@@ -196,7 +196,8 @@ def test_watch_reports_existing_and_new_databases(server, client):
         ("existing", "locomotion"),
         ("existing", "zombie"),
     }
-    info = server.store.put("watched", registry.load("cartwheel"))
+    cartwheel = registry.load("cartwheel")
+    info = server.store.put("watched", cartwheel)
     server.follower.sync_once()
     server.store.delete("watched")
     server.follower.sync_once()
@@ -204,7 +205,8 @@ def test_watch_reports_existing_and_new_databases(server, client):
     kinds = [(e.kind, e.name, e.version) for e in events if e.name == "watched"]
     assert kinds == [("registered", "watched", info.version), ("removed", "watched", info.version)]
     registered = next(e for e in events if e.kind == "registered")
-    assert registered.info["clips"] == 352 and registered.info["summary"]["clips"] == 352
+    clips = cartwheel.num_clips
+    assert registered.info["clips"] == clips and registered.info["summary"]["clips"] == clips
 
 
 def test_metrics_count_calls_by_method_and_code(server, client):
