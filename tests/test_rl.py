@@ -281,6 +281,8 @@ def test_an_override_of_one_weight_keeps_the_other_defaults_of_its_table():
     assert cfg.env.ref_scales["vel"] == 1.0 and cfg.env.ref_scales["loc"] == 20.0
     assert cfg.env.goals.speed_mps["zombie"] == [0, 1]
     assert cfg.env.goals.speed_mps["locomotion"] == (0.0, 4.0)
+    with pytest.raises(ValueError, match=r"RewardConfig\.ref_terms must be a table"):
+        load_train_config(None, ["rewards.ref_terms=5"])
 
 
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]

@@ -133,7 +133,9 @@ def _from_dict(cls, data: dict):
                 raise ValueError(f"{cls.__name__}.{key} must be a number, not {value!r}") from None
         if key in _NESTED and isinstance(value, dict):
             value = _from_dict(_NESTED[key], value)
-        elif isinstance(value, dict) and types[key] == "dict":
+        elif types[key] == "dict" and not isinstance(value, dict):
+            raise ValueError(f"{cls.__name__}.{key} must be a table of name: value, not {value!r}")
+        elif types[key] == "dict":
             # A table of weights or scales names the entries it changes; the others keep
             # their defaults (``--set rewards.ref_terms.ref_vel=0.2`` adds one weight, it
             # does not zero the rest). A zero weight turns a default term off.
