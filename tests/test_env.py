@@ -87,6 +87,44 @@ def test_reset_starts_on_the_reference(env):
     np.testing.assert_allclose(env.sim.body_pos, ref_body, atol=1e-4)
 
 
+def test_speed_balanced_probabilities_give_every_band_the_same_share():
+    from racon.env.spawn import speed_balanced_probs, start_candidates
+
+    speed = np.array([0.1, 0.2, 0.3, 2.6, 5.0, 4.0])  # bands 0, 0, 0, 5, top, top
+    p = speed_balanced_probs(speed)
+    np.testing.assert_allclose(p, [1 / 9, 1 / 9, 1 / 9, 1 / 3, 1 / 6, 1 / 6])
+    # A clip of 6 frames offers its first 3 as starts.
+    np.testing.assert_array_equal(start_candidates(np.array([0, 10]), 6), [0, 1, 2, 10, 11, 12])
+
+
+def test_speed_balanced_starts_spread_over_speed_bands():
+    """Uniform starts are mostly walking; balanced ones put as many starts above 3 m/s as
+    between 1 and 1.5 m/s, and each still starts on its reference."""
+    db = registry.load("locomotion")
+    retriever = LocalRetriever()
+    retriever.register("locomotion", db)
+    bands = [0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, np.inf]
+    shares = {}
+    for balanced in (False, True):
+        cfg = EnvConfig(
+            num_envs=800,
+            threads=1,
+            databases=("locomotion",),
+            database_probs=(1.0,),
+            spawn_speed_balanced=balanced,
+        )
+        e = RaconEnv(cfg, {"locomotion": db}, retriever, seed=5)
+        try:
+            speed = np.linalg.norm(e.table.qvel[e.ref_frame, :2], axis=1)
+            shares[balanced] = np.histogram(speed, bins=bands)[0] / e.n
+            ref_qpos = e.reference_state(0)[0]
+            np.testing.assert_allclose(e.sim.qpos, ref_qpos, atol=1e-5)
+        finally:
+            e.close()
+    assert shares[False][2] > 0.3 and shares[False][6:].sum() < 0.15
+    assert np.all(np.abs(shares[True] - 1 / 8) < 0.05), shares[True]
+
+
 def test_pd_targets_sit_on_the_weighted_reference(env):
     """Residual targets sit on the reference's next pose times ``pd_reference_weight``: on
     the pose itself by default, on the zero pose at 0, halfway at 0.5; the observation still

@@ -138,6 +138,39 @@ def test_a_retrieve_flag_rule_the_run_cannot_use_is_refused(extra, message):
     assert result.exit_code != 0 and message in result.output, result.output
 
 
+def test_an_unknown_start_is_refused():
+    from typer.testing import CliRunner
+
+    from racon.cli import app
+
+    result = CliRunner().invoke(app, ["eval", "models/racon/last.safetensors", "--start", "x"])
+    assert result.exit_code != 0 and "unknown --start 'x'" in result.output, result.output
+
+
+def test_a_clip_start_begins_on_a_clip_first_frame_facing_the_first_goal():
+    """--start clip starts each episode as the controller service starts a session."""
+    from racon.database import registry
+    from racon.eval.run import run_course
+    from racon.motion import quat
+    from racon.sim.humanoid import ROOT_QPOS
+
+    policy = load_policy("models/racon/last.safetensors")
+    course = speed_steps(6, seconds=0.2, seed=3)
+    rec, _ = run_course(policy, course, ("locomotion",), seed=3, start="clip")
+    heading = quat.yaw(rec.qpos[0, :, 3:ROOT_QPOS].astype(np.float64))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (heading - course.direction[0]))), 0, atol=1e-4)
+    db = registry.load("locomotion")
+    firsts = db.qpos[db.clip_start]
+    for joints in rec.qpos[0, :, ROOT_QPOS:]:
+        assert np.abs(firsts[:, ROOT_QPOS:] - joints).max(axis=1).min() < 1e-5
+    # The default start is anywhere in a clip and faces anywhere.
+    rec, _ = run_course(policy, course, ("locomotion",), seed=3)
+    heading = quat.yaw(rec.qpos[0, :, 3:ROOT_QPOS].astype(np.float64))
+    assert np.abs(np.angle(np.exp(1j * (heading - course.direction[0])))).max() > 0.1
+    with pytest.raises(ValueError, match="unknown start"):
+        run_course(policy, course, ("locomotion",), start="middle")
+
+
 # --- distribution metrics ------------------------------------------------------------------
 
 

@@ -283,13 +283,22 @@ def evaluate_cmd(
             "session 13; in process only)"
         ),
     ] = "sample",
+    start: Annotated[
+        str,
+        typer.Option(
+            help="frame: every episode starts on a random frame turned to a random heading "
+            "(reference state initialisation, as in training); clip: as the controller "
+            "service starts a session, on a random clip's first frame facing the first goal "
+            "(in process only; --plug-in always starts so)"
+        ),
+    ] = "frame",
     out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
 ) -> None:
     """Run a trained policy on a scripted goal course: TRate, Len, MVE, FID and MModality
     as JSON (FID also per segment of a database-switch course)."""
     from racon.eval import encoder as motion_encoder
     from racon.eval.courses import database_switch, speed_steps
-    from racon.eval.run import evaluate, score
+    from racon.eval.run import STARTS, evaluate, score
     from racon.rl.checkpoint import FLAG_RULES, load_policy
 
     courses = {"speed_steps": speed_steps, "database_switch": database_switch}
@@ -299,6 +308,10 @@ def evaluate_cmd(
         raise _fail(f"unknown --retrieve-flag '{retrieve_flag}' (known: {', '.join(FLAG_RULES)})")
     if plug_in and retrieve_flag != "sample":
         raise _fail("--plug-in runs through the controller service, which draws the flag")
+    if start not in STARTS:
+        raise _fail(f"unknown --start '{start}' (known: {', '.join(STARTS)})")
+    if plug_in and start != "clip":
+        start = "clip"  # a session through the service always starts on a clip's first frame
     names = tuple(
         database or (["locomotion", "cartwheel"] if course == "database_switch" else ["locomotion"])
     )
@@ -348,6 +361,7 @@ def evaluate_cmd(
                 encoder_path=encoder,
                 progress=progress,
                 flag=retrieve_flag,
+                start=start,
             )
     result.update(
         {
@@ -358,6 +372,7 @@ def evaluate_cmd(
             "databases": list(names),
             "seed": seed,
             "retrieve_flag": retrieve_flag,
+            "start": start,
         }
     )
     text = json.dumps(result, indent=1)

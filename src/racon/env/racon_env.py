@@ -23,6 +23,7 @@ from racon.database.features import FIXED_RETRIEVAL_WEIGHTS, weight_vector
 from racon.env import observations as obs
 from racon.env import rewards
 from racon.env.goals import GoalConfig, GoalSampler
+from racon.env.spawn import speed_balanced_probs, start_candidates
 from racon.motion import quat
 from racon.retrieval.query import raw_query
 from racon.retrieval.stitch import Alignment, alignment, apply_qpos, apply_qvel
@@ -73,6 +74,9 @@ class EnvConfig:
         }
     )
     goals: GoalConfig = field(default_factory=GoalConfig)
+    # Episode starts drawn evenly over 0.5 m/s speed bands instead of uniformly over clips
+    # (racon.env.spawn): practice where the shipped model falls, starts on fast frames.
+    spawn_speed_balanced: bool = False
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -170,34 +174,55 @@ class RaconEnv:
         self.steps = np.zeros(n, dtype=np.int64)
         self.retrieved = np.zeros(n, dtype=bool)
         self.last_weights = np.ones((n, 24), dtype=np.float32)
+        self._starts = self._speed_balanced_starts() if config.spawn_speed_balanced else None
         self.reset(np.arange(n))
 
     # --- episode starts -------------------------------------------------------------
 
+    def _speed_balanced_starts(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per database, its start candidates (table frames) and their cumulative
+        probabilities (a draw is one search, not a pass over every candidate)."""
+        t, out = self.table, []
+        for d, db in enumerate(t.dbs):
+            frames = t.offsets[d] + start_candidates(db.clip_start, db.clip_frames)
+            probs = speed_balanced_probs(np.linalg.norm(t.qvel[frames, :2], axis=1))
+            out.append((frames, np.cumsum(probs)))
+        return out
+
+    def _start_frame(self, d: int) -> int:
+        if self._starts is not None:
+            frames, cdf = self._starts[d]
+            pick = np.searchsorted(cdf, self.rng.random() * cdf[-1], side="right")
+            return int(frames[min(pick, frames.size - 1)])
+        t, db = self.table, self.table.dbs[d]
+        clip = self.rng.integers(db.num_clips)
+        return int(t.offsets[d] + db.clip_start[clip] + self.rng.integers(0, db.clip_frames - 3))
+
     def reset(self, idx: np.ndarray) -> None:
-        """Reference state initialisation: a random database frame, turned to a random heading."""
+        """Reference state initialisation: a database frame, turned to a random heading."""
         if idx.size == 0:
             return
         t = self.table
         self.db_index[idx] = self.rng.choice(len(t.dbs), size=idx.size, p=self.db_probs)
-        frames = np.empty(idx.size, dtype=np.int64)
-        for k, d in enumerate(self.db_index[idx]):
-            db = t.dbs[d]
-            clip = self.rng.integers(db.num_clips)
-            frames[k] = (
-                t.offsets[d] + db.clip_start[clip] + self.rng.integers(0, db.clip_frames - 3)
-            )
+        frames = np.array([self._start_frame(d) for d in self.db_index[idx]], dtype=np.int64)
         yaw = self.rng.uniform(-np.pi, np.pi, idx.size)
+        self.place(idx, frames, np.zeros((idx.size, 3)), yaw)
+        self.goals.reset(idx, self.db_index[idx], self._reference_velocity(idx))
+
+    def place(
+        self, idx: np.ndarray, frames: np.ndarray, root_pos: np.ndarray, heading: np.ndarray
+    ) -> None:
+        """Characters ``idx`` start a new episode in the table frames ``frames``, moved to
+        ``root_pos`` (its horizontal part) and turned to face ``heading``."""
+        t = self.table
         start = t.qpos[frames]
-        # Only the heading of the target root matters to an alignment.
-        align = alignment(start[:, :3], start[:, 3:7], np.zeros((idx.size, 3)), quat.from_yaw(yaw))
+        align = alignment(start[:, :3], start[:, 3:7], root_pos, quat.from_yaw(heading))
         qpos = apply_qpos(align, start[:, None])[:, 0]
         qvel = apply_qvel(align, t.qvel[frames][:, None])[:, 0]
         self.sim.reset(idx, qpos, qvel)
         self.set_reference(idx, frames, align)
         self.steps[idx] = 0
         self.since_retrieval[idx] = 0
-        self.goals.reset(idx, self.db_index[idx], self._reference_velocity(idx))
 
     def set_reference(self, idx: np.ndarray, frames: np.ndarray, align: Alignment) -> None:
         """Characters ``idx`` now follow the database frames ``frames``, moved by ``align``."""

@@ -22,6 +22,11 @@ CURVE_STEP = 3  # the speed error after a step is reported every 0.1 s
 GENERATED_STRIDE = 5  # frames between the starts of generated windows
 REAL_STRIDE = 5
 MMODALITY_PAIRS = 100
+# How an episode starts. frame: reference state initialisation as in training, a random
+# frame of a random clip turned to a random heading (every result before session 17);
+# clip: as the controller service starts a session, a random clip's first frame facing the
+# first goal (what a player gets).
+STARTS = ("frame", "clip")
 
 
 @dataclasses.dataclass
@@ -38,6 +43,9 @@ class Recording:
     alive: np.ndarray  # (T, E) the episode had not ended before this step
     fell_at: np.ndarray  # (E,) step of the fall, -1 if none
     lengths: np.ndarray  # (E,) steps survived
+    # (E,) the frame of the evaluated databases (concatenated) each episode started on;
+    # None through the services, whose frames do not say it.
+    start_frame: np.ndarray | None = None
 
 
 def run_course(
@@ -47,10 +55,13 @@ def run_course(
     seed: int = 0,
     progress=None,
     flag: str = "sample",
+    start: str = "frame",
 ):
     """One episode per course column, all in parallel; the first episode of each slot counts.
     ``progress(done, total)`` is called every second of simulated time; ``flag`` is the
-    retrieve-flag rule (``Policy.retrieval_actions``)."""
+    retrieve-flag rule (``Policy.retrieval_actions``); ``start`` is one of ``STARTS``."""
+    if start not in STARTS:
+        raise ValueError(f"unknown start '{start}' (known: {', '.join(STARTS)})")
     steps, episodes = course.speed.shape
     env_cfg = dataclasses.replace(
         EnvConfig(**policy.env_settings),
@@ -66,6 +77,8 @@ def run_course(
     for name, db in dbs.items():
         retriever.register(name, db)
     env = RaconEnv(env_cfg, dbs, retriever, seed=seed)
+    if start == "clip":
+        _start_as_a_session(env, course, np.random.default_rng([seed, 2]))
     flags_rng = np.random.default_rng([seed, 1])  # the retrieve flags' own stream
     rec = Recording(
         commanded=np.zeros((steps, episodes, 2)),
@@ -78,6 +91,7 @@ def run_course(
         alive=np.zeros((steps, episodes), dtype=bool),
         fell_at=np.full(episodes, -1),
         lengths=np.full(episodes, steps),
+        start_frame=env.ref_frame.copy(),
     )
     alive = np.ones(episodes, dtype=bool)
     idx = np.arange(episodes)
@@ -105,6 +119,15 @@ def run_course(
             progress(t + 1, steps)
     env.close()
     return rec, dbs
+
+
+def _start_as_a_session(env: RaconEnv, course: Course, rng: np.random.Generator) -> None:
+    """Every episode starts as the controller service starts a session: on the first frame
+    of a random clip of its database, facing the first goal."""
+    d = int(course.database[0, 0])
+    clips = rng.integers(env.table.dbs[d].num_clips, size=env.n)
+    idx = np.arange(env.n)
+    env.place(idx, env.table.clip_start(d, clips), np.zeros((env.n, 3)), course.direction[0])
 
 
 def _steady(course: Course, where: np.ndarray) -> np.ndarray:
@@ -210,8 +233,9 @@ def evaluate(
     encoder_path: Path | None = None,
     progress=None,
     flag: str = "sample",
+    start: str = "frame",
 ) -> dict:
-    rec, dbs = run_course(policy, course, databases, seed, progress, flag)
+    rec, dbs = run_course(policy, course, databases, seed, progress, flag, start)
     return score(rec, course, dbs, seed, encoder_path)
 
 

@@ -41,7 +41,6 @@ from racon.database.clipdb import ClipDatabase, DatabaseError
 from racon.database.features import LOCOMOTION_V1
 from racon.env.racon_env import EnvConfig, FrameTable, RaconEnv, fallen
 from racon.motion import quat
-from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
 from racon.rl.checkpoint import ENV_FIELDS, Policy, PolicyLoadError, load_policy
 from racon.serving.goals import Goal, GoalInput, GoalLimits, resolve
 from racon.serving.modes import KINEMATIC, PHYSICS
@@ -345,15 +344,8 @@ class Controller:
         ]
         pairs = zip(db_index, clips, strict=True)
         frames = np.array([table.clip_start(d, np.array([c]))[0] for d, c in pairs])
-        start = table.qpos[frames]
-        align = alignment(start[:, :3], start[:, 3:7], root_pos, quat.from_yaw(heading))
-        qpos = apply_qpos(align, start[:, None])[:, 0]
-        qvel = apply_qvel(align, table.qvel[frames][:, None])[:, 0]
-        env.sim.reset(idx, qpos, qvel)
-        env.set_reference(idx, frames, align)
+        env.place(idx, frames, root_pos, heading)
         env.db_index[idx] = db_index
-        env.steps[idx] = 0
-        env.since_retrieval[idx] = 0
         self.ref_clip[idx] = self._clip_of_frame[frames]
         self.ref_start[idx] = frames
 
