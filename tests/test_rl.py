@@ -315,7 +315,10 @@ def flat_settings(method: str) -> dict:
     ],
 )
 def test_an_ablation_is_the_shipped_config_with_only_its_one_change(ablation, changes):
+    """Besides its one change, an ablation keeps the uniform episode starts it was trained
+    with in session 14, before the shipped config's speed-balanced starts (session 17)."""
     shipped, other = flat_settings("racon"), flat_settings(ablation)
+    changes = changes | {"env.spawn_speed_balanced"}
     assert {key for key in shipped if shipped[key] != other[key]} == changes
 
 

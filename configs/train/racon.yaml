@@ -1,9 +1,10 @@
 # The shipped RACon config: both policies and the retrieval-augmented discriminator,
 # trained jointly; databases alternate at random (locomotion 80 %, cartwheel 20 %).
 # Since session 8: 2 PPO epochs instead of 4 (1.27x the samples/s), value normalisation
-# and a smaller retrieval policy. Since session 13 (racon_pb5d, the shipped model): PD
+# and a smaller retrieval policy. Since session 13 (racon_pb5d): PD
 # targets at half the reference's next pose plus 0.8 rad per unit action, which stays up
-# sooner per sample than targets on the pose (docs/training.md, sessions 11-13).
+# sooner per sample than targets on the pose (docs/training.md, sessions 11-13). Since
+# session 17, speed-balanced episode starts.
 name: racon
 env:
   num_envs: 256
@@ -12,6 +13,9 @@ env:
   databases: [locomotion, cartwheel]
   database_probs: [0.8, 0.2]
   learnable_retriever: true
+  # Since session 17 (racon_sb, the shipped model): episode starts drawn evenly over 0.5 m/s
+  # speed bands, so fast starts (where most falls were) are trained as often as walking.
+  spawn_speed_balanced: true
   goals:
     fresh_start_prob: 0.3  # as a game spawns: the stick points anywhere
     database_switch_prob: 0.5  # half the goal changes redraw the database (80:20 mix kept)
