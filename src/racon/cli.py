@@ -310,7 +310,7 @@ def evaluate_cmd(
         raise _fail("--plug-in runs through the controller service, which draws the flag")
     if start not in STARTS:
         raise _fail(f"unknown --start '{start}' (known: {', '.join(STARTS)})")
-    if plug_in and start != "clip":
+    if plug_in:
         start = "clip"  # a session through the service always starts on a clip's first frame
     names = tuple(
         database or (["locomotion", "cartwheel"] if course == "database_switch" else ["locomotion"])

@@ -75,7 +75,7 @@ class EnvConfig:
     )
     goals: GoalConfig = field(default_factory=GoalConfig)
     # Episode starts drawn evenly over 0.5 m/s speed bands instead of uniformly over clips
-    # (racon.env.spawn): practice where the shipped model falls, starts on fast frames.
+    # (racon.env.spawn): fast starts, where racon_pb5e fell most, trained as often as slow.
     spawn_speed_balanced: bool = False
     threads: int = 2
 

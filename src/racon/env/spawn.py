@@ -1,8 +1,8 @@
 """Where training episodes start: which database frames reference state initialisation uses.
 
 Uniform over clips, most starts are walking (the locomotion database's median frame moves at
-1.2 m/s; 9 % of its frames move faster than 2.5 m/s). The shipped model's falls on the
-evaluation course come mostly in the first 2 s after a start on a fast frame (session 17 of
+1.2 m/s; 9 % of its frames move faster than 2.5 m/s). racon_pb5e's falls on the evaluation
+course came mostly in the first 3 s after a start on a fast frame (session 17 of
 docs/training.md), so a start may instead be drawn evenly over speed bands.
 """
 
