@@ -445,12 +445,15 @@ def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(
 @pytest.mark.e2e
 @MODES
 def test_pushes_reach_the_character_from_the_first_goal_and_mid_stream(checkpoint, sim_process):
-    # An upward push: a zombie walk's pelvis never rises at 1.5 m/s by itself, and over two
-    # frames gravity takes only about 0.65 m/s of the 3 m/s push away.
+    # An upward push of 3 m/s throws the pelvis up by 0.27-0.37 m within ten frames, where
+    # the calm zombie walk rises by less than 0.01 m. Heights over ten frames, not the
+    # velocity of the frame after the push: a loaded machine may send a later frame in its
+    # place (a slow client gets the latest), and the velocity decays within frames.
     up = (0.0, 0.0, 3.0)
 
-    def rising(frames) -> float:
-        return max(f.root_velocity_mps[2] for f in frames)
+    def rise(frames) -> float:
+        heights = [f.root_position_m[2] for f in frames]
+        return max(heights) - heights[0]
 
     settings = _settings(databases=["zombie"], slots=2, sim_process=sim_process)
     with ThreadedController(settings) as proc:
@@ -472,13 +475,16 @@ def test_pushes_reach_the_character_from_the_first_goal_and_mid_stream(checkpoin
                 try:
                     calm = await plain.frames(10)
                     assert calm[0].mode == pb.CONTROL_MODE_PHYSICS
-                    assert rising(calm) < 1.5
-                    assert rising(await pushed.frames(2)) > 1.5
+                    first = await pushed.frames(10)
                     plain.send(direction_rad=0.0, speed_mps=1.0, impulse_mps=up, goal_id=2)
+                    before = (await plain.frames(1))[0]
                     frame = (await plain.frames(1))[0]
                     while frame.goal.goal_id != 2:  # frames of before the push, in flight
-                        frame = (await plain.frames(1))[0]
-                    assert rising([frame, *await plain.frames(1)]) > 1.5
+                        before, frame = frame, (await plain.frames(1))[0]
+                    mid = [before, frame, *await plain.frames(9)]
+                    assert rise(calm) < 0.1
+                    assert rise(first) > 0.15
+                    assert rise(mid) > 0.15
                 finally:
                     plain.close()
                     pushed.close()
