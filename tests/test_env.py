@@ -125,6 +125,35 @@ def test_speed_balanced_starts_spread_over_speed_bands():
     assert np.all(np.abs(shares[True] - 1 / 8) < 0.05), shares[True]
 
 
+def test_matching_clips_draw_among_the_nearest_start_velocities():
+    from racon.env.spawn import matching_clips
+
+    # Clips 0-3 start still, 4-7 walk forward at 1.5 m/s, 8 sidesteps, 9 runs at 4 m/s.
+    start = np.array([[0, 0]] * 4 + [[1.5, 0]] * 4 + [[0, 1.5], [4, 0]], dtype=float)
+    rng = np.random.default_rng(0)
+    walk = matching_clips(start, np.tile([1.4, 0.0], (200, 1)), rng, count=4)
+    assert set(walk.tolist()) == {4, 5, 6, 7}  # every one of the four nearest, nothing else
+    np.testing.assert_array_equal(matching_clips(start, np.array([[5.0, 0.0]]), rng, 1), [9])
+    # More clips asked for than there are: any of them.
+    assert matching_clips(start, np.array([[0.0, 0.0]]), rng, count=50).shape == (1,)
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.5, 3.0])
+def test_matched_starts_move_as_the_goal_asks(speed):
+    """A matched start is a clip's first frame that moves forward at about the goal's speed,
+    where a random clip's moves at anything from standing to sprinting."""
+    from racon.env.observations import in_heading_frame
+    from racon.env.racon_env import FrameTable
+
+    table = FrameTable([registry.load("locomotion")])
+    goal = np.tile([speed, 0.0], (64, 1))
+    frames = table.matched_starts(0, goal, np.random.default_rng(1))
+    assert set(frames.tolist()) <= set(table.clip_start(0, np.arange(table.dbs[0].num_clips)))
+    local = in_heading_frame(table.qpos[frames, 3:7], table.qvel[frames, :3])[:, :2]
+    assert np.abs(local - goal).max() < 0.3, local
+    assert len(set(frames.tolist())) > 1  # not always the same clip
+
+
 def test_pd_targets_sit_on_the_weighted_reference(env):
     """Residual targets sit on the reference's next pose times ``pd_reference_weight``: on
     the pose itself by default, on the zero pose at 0, halfway at 0.5; the observation still

@@ -148,7 +148,7 @@ def test_an_unknown_start_is_refused():
 
 
 def test_a_clip_start_begins_on_a_clip_first_frame_facing_the_first_goal():
-    """--start clip starts each episode as the controller service starts a session."""
+    """--start clip starts each episode on a random clip, facing the first goal."""
     from racon.database import registry
     from racon.eval.run import run_course
     from racon.motion import quat
@@ -169,6 +169,22 @@ def test_a_clip_start_begins_on_a_clip_first_frame_facing_the_first_goal():
     assert np.abs(np.angle(np.exp(1j * (heading - course.direction[0])))).max() > 0.1
     with pytest.raises(ValueError, match="unknown start"):
         run_course(policy, course, ("locomotion",), start="middle")
+
+
+def test_a_matched_start_moves_as_the_first_goal_asks():
+    """--start matched starts each episode as the controller service starts a session: on
+    a clip's first frame that moves at about the first goal's speed, facing it."""
+    from racon.eval.run import run_course
+
+    policy = load_policy("models/racon/last.safetensors")
+    course = speed_steps(12, seconds=0.2, seed=4)
+    for start, most in (("matched", 0.3), ("clip", None)):
+        rec, _ = run_course(policy, course, ("locomotion",), seed=4, start=start)
+        gap = np.abs(np.linalg.norm(rec.actual[0], axis=1) - course.speed[0])
+        if most is None:
+            assert gap.max() > 0.5  # a random clip's speed is anything
+        else:
+            assert gap.max() < most, gap
 
 
 # --- distribution metrics ------------------------------------------------------------------

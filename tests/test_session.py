@@ -209,6 +209,27 @@ def test_database_switch_waits_for_the_next_retrieval_and_kinematic_plays_the_re
         controller.tick()
 
 
+def test_a_session_starts_moving_as_its_first_goal_asks():
+    """A player asking to walk appears walking, one asking to run appears running: the
+    first frame's speed (one physics step after the spawn) is near the goal's."""
+    db = registry.load("locomotion")
+    local = LocalRetriever()
+    local.register("locomotion", db)
+    ctl = Controller({"locomotion": db}, local, ControllerConfig(slots=6, threads=1))
+    ctl.policy = random_policy(ctl, (16,))
+    asked = [0.5, 0.5, 1.5, 1.5, 3.0, 3.0]
+    sessions = [
+        ctl.open(GoalInput(direction_rad=float(k), speed_mps=v, database="locomotion"))
+        for k, v in enumerate(asked)
+    ]
+    try:
+        first = ctl.tick()
+        speeds = [_frame(first, s).speed_mps for s in sessions]
+        assert np.abs(np.subtract(speeds, asked)).max() < 0.5, speeds
+    finally:
+        ctl.close_all()
+
+
 def test_slots_run_out_and_come_back(controller):
     sessions = [controller.open(GoalInput(database="zombie")) for _ in range(4)]
     with pytest.raises(NoFreeSlot):

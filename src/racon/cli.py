@@ -287,9 +287,10 @@ def evaluate_cmd(
         str,
         typer.Option(
             help="frame: every episode starts on a random frame turned to a random heading "
-            "(reference state initialisation, as in training); clip: as the controller "
-            "service starts a session, on a random clip's first frame facing the first goal "
-            "(in process only; --plug-in always starts so)"
+            "(reference state initialisation, as in training); clip: on a random clip's "
+            "first frame facing the first goal; matched: as the controller service starts a "
+            "session, facing the first goal on a clip whose first frame moves as it asks "
+            "(clip and frame in process only; --plug-in always starts matched)"
         ),
     ] = "frame",
     out: Annotated[Path | None, typer.Option(help="write the JSON result here")] = None,
@@ -311,7 +312,7 @@ def evaluate_cmd(
     if start not in STARTS:
         raise _fail(f"unknown --start '{start}' (known: {', '.join(STARTS)})")
     if plug_in:
-        start = "clip"  # a session through the service always starts on a clip's first frame
+        start = "matched"  # a session through the service starts on a matched clip
     names = tuple(
         database or (["locomotion", "cartwheel"] if course == "database_switch" else ["locomotion"])
     )

@@ -23,7 +23,7 @@ from racon.database.features import FIXED_RETRIEVAL_WEIGHTS, weight_vector
 from racon.env import observations as obs
 from racon.env import rewards
 from racon.env.goals import GoalConfig, GoalSampler
-from racon.env.spawn import speed_balanced_probs, start_candidates
+from racon.env.spawn import matching_clips, speed_balanced_probs, start_candidates
 from racon.motion import quat
 from racon.retrieval.query import raw_query
 from racon.retrieval.stitch import Alignment, alignment, apply_qpos, apply_qvel
@@ -129,9 +129,22 @@ class FrameTable:
                 ends[off + start : off + start + length] = off + start + length
         self.motion_end = ends
         self.clip_frames = np.array([db.clip_frames for db in dbs])
+        self._start_velocity: dict[int, np.ndarray] = {}
 
     def clip_start(self, db_index: int, clips: np.ndarray) -> np.ndarray:
         return self.offsets[db_index] + self.dbs[db_index].clip_start[clips]
+
+    def matched_starts(
+        self, db_index: int, goal_local: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """(M,) first frames of clips of database ``db_index`` that move as the goals
+        (M, 2), in the heading each character will start with, ask (``matching_clips``)."""
+        if db_index not in self._start_velocity:
+            first = self.clip_start(db_index, np.arange(self.dbs[db_index].num_clips))
+            velocity = obs.in_heading_frame(self.qpos[first, 3:ROOT_QPOS], self.qvel[first, :3])
+            self._start_velocity[db_index] = velocity[:, :2]
+        clips = matching_clips(self._start_velocity[db_index], goal_local, rng)
+        return self.clip_start(db_index, clips)
 
     def disc_states(self, frames: np.ndarray) -> np.ndarray:
         return obs.discriminator_state(self.qpos[frames], self.qvel[frames], self.body_pos[frames])

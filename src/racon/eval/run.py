@@ -24,9 +24,10 @@ REAL_STRIDE = 5
 MMODALITY_PAIRS = 100
 # How an episode starts. frame: reference state initialisation as in training, a random
 # frame of a random clip turned to a random heading (every result before session 17);
-# clip: as the controller service starts a session, a random clip's first frame facing the
-# first goal (what a player gets).
-STARTS = ("frame", "clip")
+# clip: a random clip's first frame facing the first goal (the controller service's start
+# in session 17); matched: facing the first goal, on a clip whose first frame moves as the
+# goal asks (the controller service's start since session 18: what a player gets).
+STARTS = ("frame", "clip", "matched")
 
 
 @dataclasses.dataclass
@@ -77,8 +78,8 @@ def run_course(
     for name, db in dbs.items():
         retriever.register(name, db)
     env = RaconEnv(env_cfg, dbs, retriever, seed=seed)
-    if start == "clip":
-        _start_as_a_session(env, course, np.random.default_rng([seed, 2]))
+    if start != "frame":
+        _start_as_a_session(env, course, np.random.default_rng([seed, 2]), start == "matched")
     flags_rng = np.random.default_rng([seed, 1])  # the retrieve flags' own stream
     rec = Recording(
         commanded=np.zeros((steps, episodes, 2)),
@@ -121,13 +122,19 @@ def run_course(
     return rec, dbs
 
 
-def _start_as_a_session(env: RaconEnv, course: Course, rng: np.random.Generator) -> None:
-    """Every episode starts as the controller service starts a session: on the first frame
-    of a random clip of its database, facing the first goal."""
+def _start_as_a_session(
+    env: RaconEnv, course: Course, rng: np.random.Generator, matched: bool
+) -> None:
+    """Every episode starts as a session of the controller service does: facing the first
+    goal, on the first frame of a clip of its database that moves as the goal asks
+    (``matched``), or of a random clip."""
     d = int(course.database[0, 0])
-    clips = rng.integers(env.table.dbs[d].num_clips, size=env.n)
-    idx = np.arange(env.n)
-    env.place(idx, env.table.clip_start(d, clips), np.zeros((env.n, 3)), course.direction[0])
+    if matched:
+        goal_local = np.stack([course.speed[0], np.zeros(env.n)], axis=1)
+        frames = env.table.matched_starts(d, goal_local, rng)
+    else:
+        frames = env.table.clip_start(d, rng.integers(env.table.dbs[d].num_clips, size=env.n))
+    env.place(np.arange(env.n), frames, np.zeros((env.n, 3)), course.direction[0])
 
 
 def _steady(course: Course, where: np.ndarray) -> np.ndarray:

@@ -112,6 +112,9 @@ class ControllerConfig:
     threads: int = 2  # mujoco.rollout threads
     max_speed_mps: float = 5.0
     max_impulse_mps: float = 3.0
+    # A character starts (and starts again after a fall) on a clip whose first frame moves
+    # as its goal asks (racon.env.spawn.matching_clips); False: on a random clip.
+    matched_spawn: bool = True
     seed: int = 0
 
 
@@ -331,19 +334,28 @@ class Controller:
         db_index: np.ndarray,
         root_pos: np.ndarray,
         heading: np.ndarray,
+        goal_velocity: np.ndarray | None = None,
         clip: int | None = None,
     ) -> None:
         """Reference state initialisation: slots ``idx`` start on a clip of their database,
-        moved to ``root_pos`` (horizontal part) facing ``heading``; they retrieve next step."""
+        moved to ``root_pos`` (horizontal part) facing ``heading``; they retrieve next step.
+        The clip is ``clip`` for all, or one whose first frame moves as ``goal_velocity``
+        (M, 2, world frame) asks, or a random one where ``matched_spawn`` is off."""
         if idx.size == 0:
             return
         env, table = self.env, self.env.table
-        clips = [
-            clip if clip is not None else int(self.rng.integers(table.dbs[d].num_clips))
-            for d in db_index
-        ]
-        pairs = zip(db_index, clips, strict=True)
-        frames = np.array([table.clip_start(d, np.array([c]))[0] for d, c in pairs])
+        frames = np.empty(idx.size, dtype=np.int64)
+        for d in np.unique(db_index).tolist():
+            here = db_index == d
+            if clip is not None:
+                frames[here] = table.clip_start(d, np.full(np.count_nonzero(here), clip))
+            elif self.config.matched_spawn and goal_velocity is not None:
+                world = np.pad(goal_velocity[here], ((0, 0), (0, 1)))
+                local = quat.rotate_z(-heading[here], world)[:, :2]
+                frames[here] = table.matched_starts(d, local, self.rng)
+            else:
+                clips = self.rng.integers(table.dbs[d].num_clips, size=np.count_nonzero(here))
+                frames[here] = table.clip_start(d, clips)
         env.place(idx, frames, root_pos, heading)
         env.db_index[idx] = db_index
         self.ref_clip[idx] = self._clip_of_frame[frames]
@@ -367,7 +379,9 @@ class Controller:
             self.active[s.slot] = True
             s.start_tick = self.tick_count
             db = np.array([self.database_names.index(s.goal.database)])
-            self._spawn(np.array([s.slot]), db, np.zeros((1, 3)), np.array([s.goal.direction_rad]))
+            heading = np.array([s.goal.direction_rad])
+            goal = s.goal.speed_mps * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            self._spawn(np.array([s.slot]), db, np.zeros((1, 3)), heading, goal)
 
     def tick(
         self, scheduled_monotonic_s: float | None = None, scheduled_unix_s: float | None = None
@@ -443,7 +457,8 @@ class Controller:
                 if down.size:
                     where = np.nan_to_num(sim.qpos[down, :3], nan=0.0, posinf=0.0, neginf=0.0)
                     heading = np.nan_to_num(quat.yaw(np.nan_to_num(sim.qpos[down, 3:7], nan=1.0)))
-                    self._spawn(down, env.db_index[down], where, heading)
+                    goal = env.goals.velocity[down]
+                    self._spawn(down, env.db_index[down], where, heading, goal)
                     ref_qpos[fell] = env.reference_state(0, down)[0]
         elif idx.size:
             env.ref_frame[idx[can_step]] += 1
