@@ -412,3 +412,19 @@ def test_a_run_keeping_an_average_trains_the_same_and_writes_servable_averaged_p
     assert not torch.equal(averaged.ctrl.mean[0].weight, live["ctrl.mean.0.weight"])
     result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--set", "ema_decay=1"])
     assert result.exit_code == 2 and "ema_decay must lie between 0 and 1" in result.output
+
+
+def test_the_package_lets_openmp_threads_sleep_unless_the_user_chose():
+    """OMP_WAIT_POLICY must be set before torch loads libgomp: importing racon sets it to
+    PASSIVE, and keeps a value the user set."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import racon, os, torch; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "PASSIVE", out.stderr
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "ACTIVE", out.stderr
