@@ -47,7 +47,6 @@ class BatchSim:
         self._out_state = np.empty((self.num, self.substeps, nstate))
         nb = self.model.nbody - 1
         self.body_pos = np.zeros((self.num, nb, 3))
-        self.body_quat = np.zeros((self.num, nb, 4))
 
     @property
     def qpos(self) -> np.ndarray:
@@ -84,17 +83,19 @@ class BatchSim:
         self.update_kinematics()
 
     def update_kinematics(self, idx: np.ndarray | None = None) -> None:
-        """Body poses of characters ``idx`` (all by default) from their qpos."""
+        """Body positions of characters ``idx`` (all by default) from their qpos."""
         model, data, kinematics = self.model, self._fk, mujoco.mj_kinematics
         # One Python round trip per character: the views are bound once, not per character
         # (each attribute read of MjData builds a new array; a quarter of this loop's time).
-        qpos, xpos, xquat = data.qpos, data.xpos[1:], data.xquat[1:]
-        states, body_pos, body_quat = self.qpos, self.body_pos, self.body_quat
+        # Only positions are kept: nothing reads the bodies' orientations, and copying them
+        # was a sixth of this loop. A numpy version over all characters at once (batched
+        # 3x3 products down the tree) agreed to 1e-15 m but took 3.5 times as long.
+        qpos, xpos = data.qpos, data.xpos[1:]
+        states, body_pos = self.qpos, self.body_pos
         for i in range(self.num) if idx is None else np.atleast_1d(idx):
             qpos[:] = states[i]
             kinematics(model, data)
             body_pos[i] = xpos
-            body_quat[i] = xquat
 
     def close(self) -> None:
         self._runner.close()
