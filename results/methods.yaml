@@ -7,7 +7,7 @@ methods:
     config: configs/train/racon.yaml
     checkpoint: models/racon/last.safetensors
     paper: {trate: 0.44, len: 99.69}
-    note: "the last checkpoint of racon_sb (session 17: the shipped config, with episode starts drawn evenly over speeds, 26.9 M samples in 1.97 h), trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13). The one-budget comparison uses racon_pb5d's snapshot at 5.94 M samples (iteration 724): the config the ablations and baselines share, before session 17's speed-balanced starts"
+    note: "iteration 2,604 of the shipped config (episode starts drawn evenly over speeds), 21.3 M samples: racon_sb's weights at 1.50 h, reproduced bit for bit by racon_sbq and chosen in session 19 by a rule over all three courses; trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13). The one-budget comparison uses racon_pb5d's snapshot at 5.94 M samples (iteration 724): the config the ablations and baselines share, before session 17's speed-balanced starts"
     curves: curves/racon_pb5d
   - name: fixed_retriever
     label: RACon w/o learnable retriever

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 
@@ -67,7 +68,8 @@ def main() -> None:
         results = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
         results = [r for r in results if wanted is None or r["seed"] in wanted]
         if not results:
-            raise SystemExit(f"{folder}: no results (of those seeds)")
+            print(f"{folder}: no results (of those seeds)", file=sys.stderr)
+            continue
         by_course: dict[tuple, list[dict]] = {}
         for r in results:
             by_course.setdefault((r["course"], *r["databases"]), []).append(r)
