@@ -20,12 +20,13 @@ from pathlib import Path
 def summarise(results: list[dict]) -> dict:
     """Totals and means over the seeds of one checkpoint on one course."""
     episodes = sum(r["episodes"] for r in results)
+    falls = sum(len(r["falls"]) for r in results)  # one entry per episode that fell
     out = {
         "course": "/".join([results[0]["course"], *results[0]["databases"]]),
         "seeds": sorted({r["seed"] for r in results}),
         "episodes": episodes,
-        "falls": sum(round(r["trate"] * r["episodes"]) for r in results),
-        "trate": sum(r["trate"] * r["episodes"] for r in results) / episodes,
+        "falls": falls,
+        "trate": falls / episodes,
         "len": sum(r["len"] * r["episodes"] for r in results) / episodes,
         "mve_mps": sum(r["mve_mps"] for r in results) / len(results),
     }
