@@ -565,6 +565,10 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
         rest0 = RestClient(r0["rest"], timeout_s=30)
         reply = rest0.register("before-crash", [("z.zip", blob)])
         assert reply.status == 201, reply.body
+        # The controller takes the new database in before the streams start: adding one
+        # stalls its frames by itself (0.6-1.0 s on 2026-12-21's machine), which is not
+        # what this test measures.
+        _until_accepted(ctl["grpc"], "before-crash", timeout_s=10.0)
 
         async def main():
             stop = asyncio.Event()
@@ -606,9 +610,11 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
         print(
             f"\nRedis down {t_back - t_crash:.1f} s: registration answered "
             f"{down_reply.status}; after Redis was back a registration succeeded after "
-            f"{t_ok - t_back:.2f} s ({attempts} attempts); largest frame gap "
-            f"{max(d.max_gap() for d in drivers) * 1000:.0f} ms (bare 30 Hz loop "
-            f"{bare.max_gap() * 1000:.0f} ms)"
+            f"{t_ok - t_back:.2f} s ({attempts} attempts); largest frame gap while it was "
+            f"down {max(d.max_gap(t_crash, t_back) for d in drivers) * 1000:.0f} ms, over the "
+            f"whole run {max(d.max_gap() for d in drivers) * 1000:.0f} ms, ending "
+            f"{max(d.worst_gap() for d in drivers)[1] - t_crash:.2f} s after the crash "
+            f"(bare 30 Hz loop {bare.max_gap() * 1000:.0f} ms)"
         )
         assert all(names == ["before-crash", "zombie"] for names in served_down), served_down
         assert down_reply.status == 503, down_reply.body
@@ -618,8 +624,12 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
         for d in drivers:
             assert d.ends == [] and d.drive_errors == []
             # The issue asks that the services keep serving from memory while Redis is
-            # down (no frame-gap figure): frames keep coming, well inside a second.
-            assert d.max_gap() < REDIS_OUTAGE_GAP_LIMIT_S, (d.max_gap(), bare.max_gap())
+            # down (no frame-gap figure): frames keep coming, well inside a second. Counted
+            # while it is down: the controller taking in the database registered after it
+            # came back stalls frames by itself (0.6-1.0 s on 2026-12-21's machine, an
+            # open controller issue), and that is not what this test measures.
+            gap = d.max_gap(t_crash, t_back)
+            assert gap < REDIS_OUTAGE_GAP_LIMIT_S, (gap, bare.max_gap())
         # Nothing registered was lost, and the other replica follows again.
         from racon.retrieval.store import RedisStore
 
