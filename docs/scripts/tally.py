@@ -1,6 +1,6 @@
 """Sum evaluations over seeds: one Markdown row per folder of ``racon eval`` results.
 
-    python docs/scripts/tally.py results/seeds/racon_sbq_it02500 results/seeds/racon_sbq_*_switch
+    python docs/scripts/tally.py results/seeds/racon_sbq_it02604 results/seeds/racon_sbq_*_switch
 
 A rule for choosing a snapshot (docs/training.md) counts falls over several seeds of a
 course; this prints those counts, so a choice can be checked from the kept JSON files. For a
