@@ -28,9 +28,8 @@ import torch
 from racon.api.controller_convert import event_to_proto
 from racon.database import registry
 from racon.retrieval.retriever import local_retriever
-from racon.serving.bench import machine
+from racon.serving.bench import machine, open_random_sessions
 from racon.serving.controller import Controller, ControllerConfig
-from racon.serving.goals import GoalInput
 
 OUT = Path(__file__).parent / "results" / "gil_contention.json"
 
@@ -70,15 +69,7 @@ def main() -> None:
     dbs = {n: registry.load(n) for n in names}
     ctl = Controller(dbs, local_retriever(dbs), ControllerConfig(slots=args.slots, threads=2))
     ctl.load_checkpoint(args.checkpoint)
-    rng = np.random.default_rng(0)
-    for k in range(args.slots):
-        ctl.open(
-            GoalInput(
-                direction_rad=float(rng.uniform(-np.pi, np.pi)),
-                speed_mps=float(rng.uniform(0.5, 3.0)),
-                database=names[k % len(names)],
-            )
-        )
+    open_random_sessions(ctl, names, (0.5, 3.0))
     for _ in range(10):
         result = ctl.tick()  # warm-up: first retrievals, torch kernels
     frames = [f for _, f in result.frames]

@@ -9,7 +9,7 @@ import pytest
 from racon.database import registry
 from racon.database.summary import clip_speeds
 from racon.sim.balance import support_margin
-from racon.sim.humanoid import FEET, forward_kinematics, layout, load_model
+from racon.sim.humanoid import FEET, forward_kinematics, geom_lowest_points, layout, load_model
 
 CONTROL_HZ = 30
 BODIES = (
@@ -104,3 +104,39 @@ def test_forward_kinematics_of_mocap_puts_feet_on_the_floor():
     # While walking one foot is always down: the lower foot touches the floor.
     assert np.median(np.abs(feet.min(axis=1))) < 0.02
     assert np.all(feet.min(axis=1) > -0.05)
+
+
+def test_geom_lowest_points_match_the_lowest_corner_or_cap_of_each_geom():
+    # Random poses, tilted and upside down included; the oracle places every box corner
+    # and both capsule cap centres in the world and takes the lowest.
+    model = load_model()
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        data.qpos[:] = 0.0
+        data.qpos[2] = 1.0
+        data.qpos[3:7] = rng.normal(size=4)
+        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+        data.qpos[7:] = rng.uniform(-1.0, 1.0, size=model.nq - 7)
+        mujoco.mj_kinematics(model, data)
+        low = geom_lowest_points(
+            model.geom_type, model.geom_size, data.geom_xpos[:, 2], data.geom_xmat[:, 6:9]
+        )
+        for g in range(model.ngeom):
+            centre, rot, size = (
+                data.geom_xpos[g],
+                data.geom_xmat[g].reshape(3, 3),
+                model.geom_size[g],
+            )
+            kind = model.geom_type[g]
+            if kind == mujoco.mjtGeom.mjGEOM_BOX:
+                signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+                expected = (centre + (signs * size) @ rot.T)[:, 2].min()
+            elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                caps = centre + np.outer([-1, 1], rot[:, 2] * size[1])
+                expected = caps[:, 2].min() - size[0]
+            elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+                expected = centre[2] - size[0]
+            else:
+                expected = np.inf
+            assert low[g] == pytest.approx(expected, abs=1e-12), (g, kind)

@@ -308,9 +308,6 @@ def _until_accepted(address: str, database: str, timeout_s: float) -> float:
     return time.monotonic() - t0
 
 
-REDIS_OUTAGE_GAP_LIMIT_S = 0.5
-
-
 def _check_gap(gap: float, bare: float, what: str, before: float = 0.0) -> None:
     """No frame gap over 100 ms, unless this VM shows such stalls without the failure under
     test: a bare timer loop stalled as long in the same window, or the same streams had as
@@ -565,9 +562,6 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
         rest0 = RestClient(r0["rest"], timeout_s=30)
         reply = rest0.register("before-crash", [("z.zip", blob)])
         assert reply.status == 201, reply.body
-        # The controller takes the new database in before the streams start: adding one
-        # stalls its frames by itself (0.6-1.0 s on 2026-12-21's machine), which is not
-        # what this test measures.
         _until_accepted(ctl["grpc"], "before-crash", timeout_s=10.0)
 
         async def main():
@@ -599,7 +593,9 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
                     break
                 await asyncio.sleep(0.25)
             t_ok = time.monotonic()
-            await asyncio.sleep(2.0)
+            # The streams run on while the controller takes the new database in.
+            await asyncio.to_thread(_until_accepted, ctl["grpc"], "after-crash", 10.0)
+            await asyncio.sleep(1.0)
             stop.set()
             await asyncio.gather(*tasks)
             return drivers, bare, served_down, down_reply, reply, attempts, t_crash, t_back, t_ok
@@ -624,12 +620,9 @@ def test_redis_restart_under_load_loses_nothing_and_registrations_come_back(own_
         for d in drivers:
             assert d.ends == [] and d.drive_errors == []
             # The issue asks that the services keep serving from memory while Redis is
-            # down (no frame-gap figure): frames keep coming, well inside a second. Counted
-            # while it is down: the controller taking in the database registered after it
-            # came back stalls frames by itself (0.6-1.0 s on 2026-12-21's machine, an
-            # open controller issue), and that is not what this test measures.
-            gap = d.max_gap(t_crash, t_back)
-            assert gap < REDIS_OUTAGE_GAP_LIMIT_S, (gap, bare.max_gap())
+            # down (no frame-gap figure): frames keep coming, well inside a second, then
+            # and while the controller takes in what was registered after Redis came back.
+            _check_gap(d.max_gap(), bare.max_gap(), "Redis restart and a database taken in")
         # Nothing registered was lost, and the other replica follows again.
         from racon.retrieval.store import RedisStore
 

@@ -87,6 +87,24 @@ def random_policy(controller, hidden=(512, 256), seed: int = 0):
     )
 
 
+def open_random_sessions(
+    ctl, databases: tuple[str, ...], speeds_mps: tuple[float, float], seed: int = 0
+) -> None:
+    """Fill every slot of ``ctl`` with a session: a random heading, a speed drawn from
+    ``speeds_mps``, the databases in turn."""
+    from racon.serving.goals import GoalInput
+
+    rng = np.random.default_rng(seed)
+    for k in range(ctl.capacity):
+        ctl.open(
+            GoalInput(
+                direction_rad=float(rng.uniform(-np.pi, np.pi)),
+                speed_mps=float(rng.uniform(*speeds_mps)),
+                database=databases[k % len(databases)],
+            )
+        )
+
+
 def bench_sim(
     slots: int = 256,
     rounds: int = 6,
@@ -102,21 +120,12 @@ def bench_sim(
     from racon.database import registry
     from racon.retrieval.retriever import local_retriever
     from racon.serving.controller import Controller, ControllerConfig
-    from racon.serving.goals import GoalInput
 
     torch.set_num_threads(torch_threads)
     dbs = {n: registry.load(n) for n in databases}
     ctl = Controller(dbs, local_retriever(dbs), ControllerConfig(slots=slots, threads=threads))
     ctl.policy = random_policy(ctl, hidden)
-    rng = np.random.default_rng(0)
-    for k in range(slots):
-        ctl.open(
-            GoalInput(
-                direction_rad=float(rng.uniform(-np.pi, np.pi)),
-                speed_mps=float(rng.uniform(0.0, 2.0)),
-                database=databases[k % len(databases)],
-            )
-        )
+    open_random_sessions(ctl, databases, (0.0, 2.0))
     env, sim = ctl.env, ctl.env.sim
     runner = rollout.Rollout(nthread=threads)
     datas = [__import__("mujoco").MjData(sim.model) for _ in range(threads)]

@@ -132,43 +132,51 @@ def forward_kinematics(qpos: np.ndarray, model: mujoco.MjModel | None = None) ->
     model = model or load_model()
     data = mujoco.MjData(model)
     frames = qpos.shape[0]
-    nb = model.nbody - 1
-    body_pos = np.empty((frames, nb, 3))
-    body_quat = np.empty((frames, nb, 4))
-    geom_low = np.empty((frames, model.ngeom))
-    corners = _box_corner_signs()
+    body_pos = np.empty((frames, model.nbody, 3))
+    body_quat = np.empty((frames, model.nbody, 4))
+    geom_z = np.empty((frames, model.ngeom))
+    geom_up = np.empty((frames, model.ngeom, 3))
+    # Only mj_kinematics and array copies run per frame: a database is derived by the
+    # controller while it serves (a database added at run time), and every Python
+    # operation here holds the interpreter lock that the simulation step needs too.
     for t in range(frames):
         data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, data)
-        body_pos[t] = data.xpos[1:]
-        body_quat[t] = data.xquat[1:]
-        geom_low[t] = _geom_lowest_points(model, data, corners)
+        body_pos[t] = data.xpos
+        body_quat[t] = data.xquat
+        geom_z[t] = data.geom_xpos[:, 2]
+        geom_up[t] = data.geom_xmat[:, 6:9]
+    geom_low = geom_lowest_points(model.geom_type, model.geom_size, geom_z, geom_up)
+    nb = model.nbody - 1
     lowest = np.full((frames, nb), np.inf)
     for g in range(model.ngeom):
         b = model.geom_bodyid[g] - 1
         if b >= 0:
             lowest[:, b] = np.minimum(lowest[:, b], geom_low[:, g])
-    return Kinematics(body_pos=body_pos, body_quat=body_quat, lowest_point=lowest)
+    return Kinematics(body_pos=body_pos[:, 1:], body_quat=body_quat[:, 1:], lowest_point=lowest)
 
 
-def _box_corner_signs() -> np.ndarray:
-    return np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+def geom_lowest_points(
+    geom_type: np.ndarray, geom_size: np.ndarray, z: np.ndarray, up: np.ndarray
+) -> np.ndarray:
+    """(..., G) lowest world height of each geom; +inf for the floor plane (and any type
+    not in the humanoid).
 
-
-def _geom_lowest_points(model: mujoco.MjModel, data: mujoco.MjData, corners: np.ndarray):
-    """Lowest world height of each geom (the floor plane reports +inf)."""
-    low = np.full(model.ngeom, np.inf)
-    for g in range(model.ngeom):
-        gtype = model.geom_type[g]
-        z = data.geom_xpos[g, 2]
-        size = model.geom_size[g]
-        if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
-            low[g] = z - size[0]
-        elif gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            # The capsule's axis is the geom's local z; its half length is size[1].
-            axis_z = data.geom_xmat[g, 8]
-            low[g] = z - abs(axis_z) * size[1] - size[0]
-        elif gtype == mujoco.mjtGeom.mjGEOM_BOX:
-            rot = data.geom_xmat[g].reshape(3, 3)
-            low[g] = z + np.min((corners * size) @ rot[2])
+    ``z`` (..., G) is each geom's centre height, ``up`` (..., G, 3) the world z axis in the
+    geom's frame (the last row of its rotation matrix), ``geom_size`` (G, 3) MuJoCo's sizes.
+    A sphere reaches radius below its centre; a capsule (axis along local z, half length
+    ``size[1]``) its half length times the axis' vertical part, plus the radius; a box
+    (half extents ``size``) the sum over its axes of half extent times that axis' vertical
+    part, which is its lowest corner.
+    """
+    size = np.asarray(geom_size)
+    low = np.full(z.shape, np.inf)
+    sphere = geom_type == mujoco.mjtGeom.mjGEOM_SPHERE
+    capsule = geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+    box = geom_type == mujoco.mjtGeom.mjGEOM_BOX
+    low[..., sphere] = z[..., sphere] - size[sphere, 0]
+    low[..., capsule] = (
+        z[..., capsule] - np.abs(up[..., capsule, 2]) * size[capsule, 1] - size[capsule, 0]
+    )
+    low[..., box] = z[..., box] - (np.abs(up[..., box, :]) * size[box]).sum(axis=-1)
     return low
