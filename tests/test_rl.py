@@ -15,7 +15,7 @@ from racon.cli import app
 from racon.database.features import LOCOMOTION_V1
 from racon.env.observations import RETRIEVAL_OBS_DIM
 from racon.rl.checkpoint import Policy, load_policy
-from racon.rl.discriminator import discriminator_loss, prior_reward
+from racon.rl.discriminator import discriminator_loss, prior_reward, widen_inputs
 from racon.rl.networks import (
     Critic,
     Discriminator,
@@ -25,7 +25,7 @@ from racon.rl.networks import (
 )
 from racon.rl.ppo import PPOConfig, explained_variance, gae, scheduled_lr
 from racon.rl.rollout import bootstrap_states
-from racon.rl.train import load_train_config
+from racon.rl.train import Trainer, load_train_config
 
 
 def test_learning_rate_anneals_linearly_and_only_when_asked():
@@ -234,6 +234,55 @@ def test_training_smoke_run_and_resume(tmp_path):
     assert [p.name for p in snaps] == ["it00003.safetensors"]
     with safe_open(str(snaps[0]), framework="pt") as f:
         assert f.metadata()["iteration"] == "3" and "ctrl.mean.0.weight" in f.keys()
+
+
+def test_a_widened_discriminator_answers_as_before_whatever_the_added_inputs():
+    torch.manual_seed(0)
+    old = Discriminator(12, [16, 16])
+    old.norm.update(torch.randn(100, 12) * 3 + 1)
+    new = Discriminator(14, [16, 16])
+    new.load_state_dict(widen_inputs(old.state_dict(), 14))
+    x = torch.randn(50, 12)
+    for extra in (torch.zeros(50, 2), torch.eye(2)[torch.randint(0, 2, (50,))]):
+        assert torch.allclose(new(torch.cat([x, extra], 1)), old(x), atol=1e-6)
+    with pytest.raises(ValueError, match="more than"):
+        widen_inputs(new.state_dict(), 12)
+
+
+def test_a_database_conditioned_discriminator_continues_a_run_trained_without_it(tmp_path):
+    runner = CliRunner()
+    run = tmp_path / "plain"
+    result = runner.invoke(app, ["train", "configs/train/smoke.yaml", "--run-dir", str(run)])
+    assert result.exit_code == 0, result.output
+    cond = ["--set", "disc.database_conditioned=true"]
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path / "cond"), *cond]
+    result = runner.invoke(
+        app, [*args, "--resume-from", str(run / "last.safetensors"), "--set", "iterations=3"]
+    )
+    assert result.exit_code == 0 and "resumed" in result.output, result.output
+    rows = list(csv.DictReader((tmp_path / "cond" / "metrics.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [3]
+    assert 0.0 <= float(rows[0]["disc_accuracy"]) <= 1.0
+    with safe_open(str(tmp_path / "cond" / "last.safetensors"), framework="pt") as f:
+        assert f.get_tensor("disc.net.0.weight").shape[1] == 3 * 53 + 2  # + the one-hot
+
+
+def test_a_conditioned_discriminator_gets_each_databases_demonstrations_as_labelled(tmp_path):
+    cfg = load_train_config("configs/train/smoke.yaml", ["disc.database_conditioned=true"])
+    trainer = Trainer(cfg, tmp_path)
+    labels = torch.tensor([1, 0, 1, 1, 0, 1])
+    real, kept = trainer._real_like(labels)
+    assert sorted(kept.tolist()) == list(range(6))
+    np.testing.assert_array_equal(real[:, -2:].argmax(1).numpy(), labels[kept].numpy())
+    # The one-hot says where each demonstration came from: cartwheel states (database 1)
+    # match frames of the cartwheel set only.
+    table = trainer.env.table
+    states = real[:, :53].numpy()
+    frames = table.disc_states(np.arange(table.qpos.shape[0])).astype(np.float32)
+    for row, label in zip(states, labels[kept].tolist(), strict=True):
+        match = np.flatnonzero(np.abs(frames - row).max(axis=1) < 1e-5)
+        assert match.size and set(table.database_of(match).tolist()) == {label}
+    trainer.env.close()
 
 
 def test_bad_override_is_a_clear_error(tmp_path):

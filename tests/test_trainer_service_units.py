@@ -33,7 +33,9 @@ from racon.rl.checkpoint import load_policy
 from racon.rl.rollout import STEP_KEYS
 from racon.rl.train import TrainConfig, config_to_dict
 
-SPEC = RolloutSpec(horizon=4, obs_r=RETRIEVAL_OBS_DIM, act_r=25, obs_c=CONTROL_OBS_DIM, act_c=28)
+SPEC = RolloutSpec(
+    horizon=4, obs_r=RETRIEVAL_OBS_DIM, act_r=25, obs_c=CONTROL_OBS_DIM, act_c=28, databases=2
+)
 MB = 1 << 20
 
 
@@ -46,6 +48,8 @@ def fake_rollout(spec: RolloutSpec = SPEC, n: int = 3, seed: int = 0) -> dict:
             roll[key] = rng.random(shape) < 0.2
         elif key in ("goal", "goal_retrieved") or key.startswith("ref_"):
             roll[key] = rng.random(shape)
+        elif key == "fake_db":
+            roll[key] = rng.integers(0, spec.databases, shape)
         else:
             roll[key] = rng.standard_normal(shape).astype(np.float32)
     roll["episode_lengths"] = [12, 40]
@@ -234,6 +238,9 @@ def _with(**changes) -> bytes:
         (_with(act_c=np.zeros((4, 2, 28), np.float32)), "shape"),  # another env count
         (_with(done=np.zeros((4, 3), np.float32)), "dtype"),
         (_with(goal=np.full((4, 3), np.nan)), "NaN"),
+        (_with(fake_db=np.full((4, 3), 2)), "indices outside 0..1"),
+        (_with(fake_db=np.full((4, 3), -1)), "indices outside 0..1"),
+        (_with(fake_db=np.zeros((4, 3), np.float32)), "dtype"),
         (_with(fake=None), "missing"),
         (_with(extra=np.zeros(3)), "unexpected"),
         (_with(obs_r=np.array([{"pickled": 1}] * 3, dtype=object)), "cannot read"),

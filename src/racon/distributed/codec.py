@@ -34,6 +34,7 @@ from racon.env.observations import DISC_STATE_DIM
 from racon.rl.rollout import REF_TERMS, STEP_KEYS
 
 BOOL_KEYS = ("fell", "done", "retrieved")
+INDEX_KEYS = ("fake_db",)  # a training database's index, 0 <= i < RolloutSpec.databases
 TERM_KEYS = ("goal", "goal_retrieved", *REF_TERMS)  # reward terms, float64 as the env makes them
 META_KEYS = ("episode_lengths", "reasons_fall", "reasons_timeout")
 POLICY_MODULES = ("ctrl", "retr")
@@ -49,6 +50,7 @@ class RolloutSpec:
     obs_c: int
     act_c: int
     fake: tuple[int, int] = (3, DISC_STATE_DIM)
+    databases: int = 1  # the training databases (fake_db indexes them)
 
     def trailing(self, key: str) -> tuple[int, ...]:
         """Shape of one (step, environment) entry of array ``key``."""
@@ -92,7 +94,7 @@ def _check_kind(key: str, arr: np.ndarray) -> None:
     if key in BOOL_KEYS:
         ok = arr.dtype.kind == "b"
         want = "bool"
-    elif key in META_KEYS:
+    elif key in META_KEYS or key in INDEX_KEYS:
         ok = arr.dtype.kind in "iu"
         want = "an integer type"
     else:
@@ -143,6 +145,8 @@ def decode_rollout(data: bytes, spec: RolloutSpec, num_envs: int, max_bytes: int
                 raise BadRollout(f"array '{key}' has shape {arr.shape}, expected {want}")
             if arr.dtype.kind == "f" and not np.isfinite(arr).all():
                 raise BadRollout(f"array '{key}' holds NaN or infinite values")
+            if key in INDEX_KEYS and arr.size and (arr.min() < 0 or arr.max() >= spec.databases):
+                raise BadRollout(f"array '{key}' holds indices outside 0..{spec.databases - 1}")
     lengths = out.pop("episode_lengths")
     if lengths.ndim != 1 or lengths.size > horizon * num_envs or (lengths < 0).any():
         raise BadRollout("episode_lengths is not a list of non-negative step counts")
@@ -152,6 +156,8 @@ def decode_rollout(data: bytes, spec: RolloutSpec, num_envs: int, max_bytes: int
     for key in STEP_KEYS:
         if key in TERM_KEYS:
             out[key] = out[key].astype(np.float64, copy=False)
+        elif key in INDEX_KEYS:
+            out[key] = out[key].astype(np.int64, copy=False)
         elif key not in BOOL_KEYS:
             out[key] = out[key].astype(np.float32, copy=False)
     out["episode_lengths"] = [int(x) for x in lengths]

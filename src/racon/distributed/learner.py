@@ -70,6 +70,7 @@ class Learner:
             act_r=int(t.retr.weight_dim + 1),
             obs_c=int(t.ctrl.norm.mean.shape[0]),
             act_c=int(t.ctrl.log_std.shape[0]),
+            databases=len(self.cfg.env.databases),
         )
 
     def policy_bytes(self) -> bytes:

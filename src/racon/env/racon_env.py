@@ -93,6 +93,7 @@ class StepResult:
     fell: np.ndarray  # (N,) ended by a fall: no bootstrapping
     timeout: np.ndarray  # (N,) ended by the time limit: bootstrap from the final state
     disc_fake: np.ndarray  # (N, 3, 53) (s_t, s_t+1, s~_t+2) for the discriminator
+    disc_database: np.ndarray  # (N,) the database (table index) s~_t+2 was retrieved from
     final_retrieval_obs: np.ndarray  # observations of s_t+1 before any reset, to bootstrap
     final_control_obs: np.ndarray  # the values of time-outs
     retrieved: np.ndarray  # (N,) a retrieval happened this step
@@ -145,6 +146,10 @@ class FrameTable:
             self._start_velocity[db_index] = velocity[:, :2]
         clips = matching_clips(self._start_velocity[db_index], goal_local, rng)
         return self.clip_start(db_index, clips)
+
+    def database_of(self, frames: np.ndarray) -> np.ndarray:
+        """The database (index into ``dbs``) each table frame belongs to."""
+        return np.searchsorted(self.offsets, frames, side="right") - 1
 
     def disc_states(self, frames: np.ndarray) -> np.ndarray:
         return obs.discriminator_state(self.qpos[frames], self.qvel[frames], self.body_pos[frames])
@@ -379,6 +384,7 @@ class RaconEnv:
         after = obs.discriminator_state(qpos, qvel, body)
         ahead_qpos, ahead_qvel, ahead_body = self.reference_state(1)
         ahead = obs.discriminator_state(ahead_qpos, ahead_qvel, ahead_body)
+        ahead_database = self.table.database_of(self.ref_frame)
         terms = rewards.reference_terms(
             qpos, qvel, body, retr_qpos, retr_qvel, retr_body, self.cfg.ref_scales
         )
@@ -400,6 +406,7 @@ class RaconEnv:
             fell=fell,
             timeout=timeout,
             disc_fake=np.stack([before, after, ahead], axis=1).astype(np.float32),
+            disc_database=ahead_database,
             final_retrieval_obs=final_r,
             final_control_obs=final_c,
             retrieved=self.retrieved.copy(),

@@ -36,3 +36,22 @@ def prior_reward(disc, fake: torch.Tensor, alpha: float, eps: float = 1e-4) -> t
     """Eq. 5: r_prior = -alpha log(max(1 - D(s_t, s_t+1, s~_t+2), eps))."""
     prob = torch.sigmoid(disc(fake))
     return -alpha * torch.log(torch.clamp(1.0 - prob, min=eps))
+
+
+def widen_inputs(state: dict[str, torch.Tensor], in_dim: int) -> dict[str, torch.Tensor]:
+    """A ``Discriminator`` state dict given ``in_dim`` inputs: the added inputs (the one-hot
+    of a database-conditioned discriminator) get zero weights in the first layer and a
+    unit normaliser, so the widened discriminator answers as before for any value of them.
+    This lets a conditioned discriminator start from a checkpoint trained without it."""
+    old = state["norm.mean"].shape[0]
+    if old == in_dim:
+        return state
+    if old > in_dim:
+        raise ValueError(f"the discriminator has {old} inputs, more than {in_dim}")
+    extra = in_dim - old
+    out = dict(state)
+    out["norm.mean"] = torch.cat([state["norm.mean"], torch.zeros(extra)])
+    out["norm.var"] = torch.cat([state["norm.var"], torch.ones(extra)])
+    weight = state["net.0.weight"]
+    out["net.0.weight"] = torch.cat([weight, weight.new_zeros(weight.shape[0], extra)], dim=1)
+    return out

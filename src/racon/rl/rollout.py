@@ -24,6 +24,7 @@ STEP_KEYS = (
     "fell",
     "done",
     "fake",
+    "fake_db",
     "goal",
     "goal_retrieved",
     *REF_TERMS,
@@ -60,6 +61,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
             "fell": res.fell,
             "done": res.done,
             "fake": res.disc_fake,
+            "fake_db": res.disc_database,
             "retrieved": res.retrieved,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},
         }

@@ -28,7 +28,7 @@ from racon.env.observations import DISC_STATE_DIM
 from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import local_retriever
 from racon.rl.averaging import update_average
-from racon.rl.discriminator import discriminator_loss, prior_reward
+from racon.rl.discriminator import discriminator_loss, prior_reward, widen_inputs
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
 from racon.rl.rollout import REF_TERMS, bootstrap_states, collect_rollout
@@ -64,6 +64,12 @@ class DiscConfig:
     minibatch: int = 2048
     updates: int = 4  # minibatches per iteration
     retrieval_augmented: bool = True  # False: a plain (s_t, s_t+1) discriminator (ablation)
+    # The project's extension, not the paper's: the discriminator also sees a one-hot of the
+    # database each sample comes from (the retrieved state's for generated samples), and
+    # its demonstrations are drawn from each database as often as the generated samples
+    # are. Without it, walking upright while the cartwheel set is in use looks like the
+    # locomotion data and earns the full prior reward.
+    database_conditioned: bool = False
 
 
 @dataclass
@@ -210,6 +216,8 @@ class Trainer:
         self.retr = retrieval_policy(cfg, r_dim)
         self.retr_critic = Critic(r_dim, cfg.retrieval_hidden or cfg.critic_hidden, scaled)
         disc_in = (3 if cfg.disc.retrieval_augmented else 2) * DISC_STATE_DIM
+        if cfg.disc.database_conditioned:
+            disc_in += len(cfg.env.databases)
         self.disc = Discriminator(disc_in, cfg.disc.hidden)
         self.opt_ctrl = torch.optim.Adam(
             [*self.ctrl.parameters(), *self.ctrl_critic.parameters()], lr=cfg.ppo.lr
@@ -300,6 +308,10 @@ class Trainer:
             if m.startswith("averaged_") and not state:
                 # A checkpoint written without an average: start it from the loaded policy.
                 state = self.modules()[m.removeprefix("averaged_")].state_dict()
+            if m == "disc":
+                # A checkpoint trained without database conditioning, continued with it.
+                widened = state["norm.mean"].shape != mod.norm.mean.shape
+                state = widen_inputs(state, mod.norm.mean.shape[0])
             mod.load_state_dict(state)
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata()
@@ -312,7 +324,8 @@ class Trainer:
             opt = torch.load(opt_path, weights_only=True)
             self.opt_ctrl.load_state_dict(opt["ctrl"])
             self.opt_retr.load_state_dict(opt["retr"])
-            self.opt_disc.load_state_dict(opt["disc"])
+            if not widened:  # a widened discriminator's moments start afresh
+                self.opt_disc.load_state_dict(opt["disc"])
 
     def progress(self) -> float:
         """How far the run is, 0 to 1: by iterations, or by training time if that ends it first."""
@@ -349,6 +362,10 @@ class Trainer:
         if not cfg.disc.retrieval_augmented:
             fake = fake[:, :2]
         fake = fake.reshape(T * N, -1)
+        labels = None
+        if cfg.disc.database_conditioned:
+            labels = flat(roll["fake_db"]).long()
+            fake = torch.cat([fake, self._one_hot(labels)], dim=1)
         prior = prior_reward(self.disc, fake, cfg.rewards.prior_alpha).numpy().reshape(T, N)
         rw = cfg.rewards
         ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
@@ -426,10 +443,20 @@ class Trainer:
                 stats[f"{label}/{k}"] = v
             stats[f"{label}/reward"] = float(reward.mean())
         # Discriminator: demonstrations from the training databases against this rollout.
-        self.disc.norm.update(self._real(cfg.disc.minibatch * 2))
+        if labels is None:
+            self.disc.norm.update(self._real(cfg.disc.minibatch * 2))
+        else:
+            mix = labels[torch.randint(0, labels.shape[0], (cfg.disc.minibatch * 2,))]
+            self.disc.norm.update(self._real_like(mix)[0])
         for _ in range(cfg.disc.updates):
-            real = self._real(cfg.disc.minibatch)
-            pick = torch.randint(0, fake.shape[0], (real.shape[0],))
+            if labels is None:
+                real = self._real(cfg.disc.minibatch)
+                pick = torch.randint(0, fake.shape[0], (real.shape[0],))
+            else:
+                # Each database's demonstrations as often as its generated samples.
+                pick = torch.randint(0, fake.shape[0], (cfg.disc.minibatch,))
+                real, kept = self._real_like(labels[pick])
+                pick = pick[kept]
             loss, dstats = discriminator_loss(self.disc, real, fake[pick], cfg.disc.gp_weight)
             self.opt_disc.zero_grad(set_to_none=True)
             loss.backward()
@@ -460,11 +487,27 @@ class Trainer:
         )
         return stats
 
-    def _real(self, count: int) -> torch.Tensor:
-        real = self.env.table.real_triplets(self.rng, count)
+    def _real(self, count: int, db_index: int | None = None) -> torch.Tensor:
+        real = self.env.table.real_triplets(self.rng, count, db_index)
         if not self.cfg.disc.retrieval_augmented:
             real = real[:, :2]
         return torch.from_numpy(real.reshape(real.shape[0], -1)).float()
+
+    def _one_hot(self, labels: torch.Tensor) -> torch.Tensor:
+        return torch.nn.functional.one_hot(labels, len(self.cfg.env.databases)).float()
+
+    def _real_like(self, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Demonstrations for a database-conditioned discriminator, one per label where the
+        database has one to give (``real_triplets`` skips starts too near a motion's end),
+        with their one-hot; and the positions in ``labels`` they stand for."""
+        parts, kept = [], []
+        for d in range(len(self.cfg.env.databases)):
+            where = torch.nonzero(labels == d).squeeze(1)
+            if where.numel():
+                real = self._real(int(where.numel()), d)
+                parts.append(torch.cat([real, self._one_hot(labels[where[: len(real)]])], 1))
+                kept.append(where[: len(real)])
+        return torch.cat(parts), torch.cat(kept)
 
 
 class MetricsLog:
