@@ -57,6 +57,8 @@ def summary(run: dict) -> dict:
         "ticks_skipped": run["server"]["ticks_skipped"],
         "bare_loop_within_one_period": run["bare_30hz_loop"]["share_within_one_period"],
         "gc_pauses": run["server"]["gc_pauses"],
+        "cpu_during_run": run["cpu_during_run"],
+        "raw_mujoco_before_after": run["raw_mujoco_control_steps_per_s_before_after"],
     }
 
 

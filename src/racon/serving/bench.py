@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from racon.runtime.cpu_times import cpu_shares, cpu_times
 from racon.runtime.ports import free_port
 
 PERIOD_S = 1.0 / 30.0
@@ -66,6 +67,37 @@ def machine() -> dict:
         "loadavg_1m_at_start": round(load[0], 2),
         "python": sys.version.split()[0],
     }
+
+
+def machine_speed(characters: int = 64, control_steps: int = 20, threads: int = 2) -> float:
+    """Raw MuJoCo control steps per second of a fixed workload: the humanoid dropped from
+    its zero pose, no control, ``characters`` at once on ``threads`` threads; the median of
+    three runs (about 0.3 s in all).
+
+    This VM's speed moves by a factor of two within the hour with little CPU steal to show
+    for it, so a serving run reports the speed measured just before and after it."""
+    import mujoco
+    from mujoco import rollout
+
+    from racon.sim.batch import STATE_SPEC, SimConfig
+    from racon.sim.humanoid import load_model
+
+    model = load_model()
+    data = mujoco.MjData(model)
+    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
+    mujoco.mj_getState(model, data, state, STATE_SPEC)
+    states = np.repeat(state[None], characters, axis=0)
+    substeps = round(1.0 / (SimConfig().control_hz * model.opt.timestep))
+    ctrl = np.zeros((characters, substeps * control_steps, model.nu))
+    with rollout.Rollout(nthread=threads) as runner:
+        datas = [mujoco.MjData(model) for _ in range(threads)]
+        runner.rollout(model, datas, states, ctrl[:, :substeps])  # warm up
+        elapsed = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            runner.rollout(model, datas, states, ctrl)
+            elapsed.append(time.perf_counter() - t0)
+    return characters * control_steps / float(np.median(elapsed))
 
 
 # --- simulation throughput ----------------------------------------------------------------
@@ -133,6 +165,7 @@ def bench_sim(
     for _ in range(5):
         ctl.tick()  # warm up (first retrievals, torch kernels)
     full, sim_policy, raw = [], [], []
+    cpu_before = cpu_times()
     phases = {"retrievals_per_step": [], "falls_per_step": []}
     for _ in range(rounds):
         # 1. The whole serving step: retrieval policy, batched retrieval and stitching,
@@ -195,6 +228,7 @@ def bench_sim(
         },
         "mean_retrievals_per_step": round(float(np.mean(phases["retrievals_per_step"])), 1),
         "falls": int(np.sum(phases["falls_per_step"])),
+        "cpu_during_run": cpu_shares(cpu_before, cpu_times()),
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d"),
     }
@@ -385,9 +419,13 @@ def bench_serve(
             stdout=subprocess.PIPE,
             text=True,
         )
+        speed_before = machine_speed()
+        cpu_before = cpu_times()
         result = asyncio.run(
             _drive_clients(target, streams, seconds + warmup_s, list(databases), goal_every_s)
         )
+        cpu = cpu_shares(cpu_before, cpu_times())
+        speed_after = machine_speed()
         bare_late = json.loads(bare.communicate(timeout=60)[0])
         metrics_text = (
             urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=5)
@@ -460,6 +498,8 @@ def bench_serve(
         "goal_to_frame_latency_ms": percentiles(probe["goal_latency"], (50, 90, 99)),
         "goal_changes": len(probe["goal_latency"]),
         "turn_90deg_to_velocity_within_30deg_ms": percentiles(probe["turn_latency"], (50, 90)),
+        "cpu_during_run": cpu,
+        "raw_mujoco_control_steps_per_s_before_after": [round(speed_before), round(speed_after)],
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d"),
     }
