@@ -7,7 +7,9 @@ store follower does with the in-process retriever (``DatabaseFollower._prepare``
 table rebuilt. Each round adds a fresh copy under a new name, read from disk again, so
 its derived arrays (velocities, body positions) are computed again, as for a database
 that was just registered. Reported: how long the intake took, and the steps' lateness
-against their schedule while it ran and in the same length of time before it:
+against their schedule while it ran and in the same length of time before it; and first,
+how long deriving each committed database takes, read from disk (what every controller,
+trainer and evaluation does at start):
 
     python benchmarks/database_intake.py [--slots 32] [--rounds 5]
 
@@ -73,6 +75,13 @@ def take_in(ctl: Controller, retriever, folder: Path, name: str) -> dict[str, fl
     return {"load_s": t1 - t0, "index_s": t2 - t1, "table_s": t3 - t2, "total_s": t3 - t0}
 
 
+def derive_s(name: str) -> float:
+    """Seconds to read ``name`` from disk and derive its velocities and body positions."""
+    t0 = time.perf_counter()
+    _ = ClipDatabase.load(registry.find(name)).body_pos  # derived on first access
+    return time.perf_counter() - t0
+
+
 def summary_of(late: list[float]) -> dict[str, float]:
     return {
         "steps": len(late),
@@ -91,6 +100,8 @@ def main() -> None:
     args = ap.parse_args()
 
     torch.set_num_threads(1)  # the controller's default (TORCH_THREADS)
+    derive = {n: round(derive_s(n), 3) for n in ("locomotion", "cartwheel", "zombie")}
+    print(json.dumps({"derive_s": derive}))
     names = ("locomotion", "cartwheel")
     dbs = {n: registry.load(n) for n in names}
     retriever = local_retriever(dbs)
@@ -131,6 +142,7 @@ def main() -> None:
         "checkpoint": args.checkpoint,
         "database": "zombie",
         "frames": int(registry.load("zombie").qpos.shape[0]),
+        "derive_s": derive,
         "rounds": rounds,
         "intake_total_s_median": round(float(np.median([r["total_s"] for r in rounds])), 3),
         "step_late_max_ms_during_median": float(np.median([r["during"]["max_ms"] for r in rounds])),
