@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from racon.database import registry
+from racon.database.features import FIXED_RETRIEVAL_WEIGHTS, weight_vector
 from racon.env import rewards
 from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.retrieval.retriever import LocalRetriever
@@ -313,5 +314,45 @@ def test_a_minimum_interval_holds_back_the_retrieval_flag():
             e.step(np.zeros((3, 28)))
         # Clips here are longer than 9 steps, so no retrieval is forced by a clip's end.
         assert pattern == [True, False, False, False, True, False, False, False, True]
+    finally:
+        e.close()
+
+
+def test_a_database_on_the_fixed_retriever_ignores_the_policys_retrieval_actions():
+    """With fixed_retrieval_databases naming cartwheel, characters on it retrieve with the
+    hand-set weights every retrieval_interval + 1 steps; the others follow the policy's
+    flag and weights."""
+    dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
+    retriever = LocalRetriever()
+    for name, d in dbs.items():
+        retriever.register(name, d)
+    cfg = EnvConfig(
+        num_envs=4,
+        databases=("locomotion", "cartwheel"),
+        database_probs=(0.5, 0.5),
+        threads=1,
+        retrieval_interval=2,
+        fixed_retrieval_databases=("cartwheel",),
+    )
+    cfg.goals.interval_s = (100.0, 100.0)  # no goal changes, so no database switches
+    e = RaconEnv(cfg, dbs, retriever, seed=1)
+    try:
+        e.db_index[:] = [0, 1, 0, 1]
+        asked = np.full((4, 24), 0.7)  # the policy's log-weights, and a flag at every step
+        pattern = []
+        for _ in range(7):
+            e.retrieve(asked, np.ones(4))
+            pattern.append(e.retrieved.tolist())
+            if e.retrieved[1]:
+                np.testing.assert_allclose(
+                    e.last_weights[1], weight_vector(FIXED_RETRIEVAL_WEIGHTS)
+                )
+            if e.retrieved[0]:
+                np.testing.assert_allclose(e.last_weights[0], np.exp(0.7), rtol=1e-6)
+            e.step(np.zeros((4, 28)))
+        locomotion, cartwheel = [p[0] for p in pattern], [p[1] for p in pattern]
+        assert locomotion == [True] * 7
+        # Clip ends also force a retrieval; cartwheel clips are longer than 7 steps.
+        assert cartwheel == [True, False, False, True, False, False, True]
     finally:
         e.close()

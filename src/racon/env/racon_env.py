@@ -59,6 +59,11 @@ class EnvConfig:
     # The learnable retriever's flag is obeyed only this many steps after its last
     # retrieval (0: always); clip ends and episode starts still retrieve.
     min_retrieval_interval: int = 0
+    # Databases retrieved with the fixed retriever's hand-set weights and interval even when
+    # the retriever is learnable: a stage that lets the controller learn to follow the
+    # cartwheel set's rolling clips, which the learned retrieval policy does not offer
+    # (docs/training.md, session 20). The policy's actions for these characters are unused.
+    fixed_retrieval_databases: tuple[str, ...] = ()
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
@@ -311,6 +316,8 @@ class RaconEnv:
         """Apply the retrieval action; retrieval is forced at episode starts and clip ends."""
         n = self.n
         exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
+        fixed_want = self.since_retrieval >= self.cfg.retrieval_interval
+        fixed_weights = np.tile(weight_vector(FIXED_RETRIEVAL_WEIGHTS), (n, 1))
         if self.cfg.learnable_retriever and flags is not None:
             # since_retrieval counts the steps after the last retrieval's, so + 1.
             wait = self.since_retrieval + 1 < self.cfg.min_retrieval_interval
@@ -318,9 +325,11 @@ class RaconEnv:
             weights = np.exp(
                 np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log)
             )
+            fixed = self._fixed_retrieval()
+            want[fixed] = fixed_want[fixed]
+            weights[fixed] = fixed_weights[fixed]
         else:
-            want = self.since_retrieval >= self.cfg.retrieval_interval
-            weights = np.tile(weight_vector(FIXED_RETRIEVAL_WEIGHTS), (n, 1))
+            want, weights = fixed_want, fixed_weights
         want = want | exhausted | (self.steps == 0)
         self.retrieved = want
         self.last_weights = weights.astype(np.float32)
@@ -341,6 +350,14 @@ class RaconEnv:
             self.set_reference(idx, frames, align)
         self.since_retrieval[want] = 0
         self.since_retrieval[~want] += 1
+
+    def _fixed_retrieval(self) -> np.ndarray:
+        """(N,) the characters whose database is retrieved with the fixed retriever."""
+        names = self.cfg.fixed_retrieval_databases
+        if not names:
+            return np.zeros(self.n, dtype=bool)
+        chosen = [d for d, name in enumerate(self.table.names) if name in names]
+        return np.isin(self.db_index, chosen)
 
     # --- control half-step ----------------------------------------------------------
 

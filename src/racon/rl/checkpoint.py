@@ -40,6 +40,7 @@ ENV_FIELDS = (
     "learnable_retriever",
     "retrieval_interval",
     "min_retrieval_interval",
+    "fixed_retrieval_databases",
     "max_weight_log",
     "max_turn_per_clip_rad",
     "fall_height_m",
