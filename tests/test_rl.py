@@ -285,6 +285,20 @@ def test_a_conditioned_discriminator_gets_each_databases_demonstrations_as_label
     trainer.env.close()
 
 
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("[cartweel]", "names databases not trained on: cartweel"),
+        ("cartwheel", "must be a list of database names"),  # a bare string, not a list
+    ],
+)
+def test_a_bad_fixed_retrieval_database_is_a_clear_error(tmp_path, value, message):
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    result = CliRunner().invoke(app, [*args, "--set", f"env.fixed_retrieval_databases={value}"])
+    said = " ".join(result.output.split())  # the console wraps long lines
+    assert result.exit_code == 2 and message in said, result.output
+
+
 def test_bad_override_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(
         app,

@@ -89,6 +89,13 @@ class EnvConfig:
             raise ValueError(
                 f"pd_reference_weight must be within [0, 1], not {self.pd_reference_weight}"
             )
+        names = self.fixed_retrieval_databases
+        # A bare string would match its own substrings below.
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise ValueError(
+                f"fixed_retrieval_databases must be a list of database names, not {names!r}"
+            )
+        self.fixed_retrieval_databases = tuple(names)
 
 
 @dataclass
@@ -316,8 +323,6 @@ class RaconEnv:
         """Apply the retrieval action; retrieval is forced at episode starts and clip ends."""
         n = self.n
         exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
-        fixed_want = self.since_retrieval >= self.cfg.retrieval_interval
-        fixed_weights = np.tile(weight_vector(FIXED_RETRIEVAL_WEIGHTS), (n, 1))
         if self.cfg.learnable_retriever and flags is not None:
             # since_retrieval counts the steps after the last retrieval's, so + 1.
             wait = self.since_retrieval + 1 < self.cfg.min_retrieval_interval
@@ -326,10 +331,12 @@ class RaconEnv:
                 np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log)
             )
             fixed = self._fixed_retrieval()
-            want[fixed] = fixed_want[fixed]
-            weights[fixed] = fixed_weights[fixed]
+            if fixed.any():
+                want[fixed] = self.since_retrieval[fixed] >= self.cfg.retrieval_interval
+                weights[fixed] = weight_vector(FIXED_RETRIEVAL_WEIGHTS)
         else:
-            want, weights = fixed_want, fixed_weights
+            want = self.since_retrieval >= self.cfg.retrieval_interval
+            weights = np.tile(weight_vector(FIXED_RETRIEVAL_WEIGHTS), (n, 1))
         want = want | exhausted | (self.steps == 0)
         self.retrieved = want
         self.last_weights = weights.astype(np.float32)
