@@ -178,9 +178,43 @@ def test_pd_targets_sit_on_the_weighted_reference(env):
     assert np.abs(ref_next).max() > 0.1  # the weights above gave different targets
 
 
-def test_pd_reference_weight_outside_zero_one_is_refused():
-    with pytest.raises(ValueError, match="pd_reference_weight"):
-        EnvConfig(pd_reference_weight=1.5)
+def test_a_database_can_have_its_own_pd_reference_weight(env):
+    """With pd_reference_weight_by_database naming cartwheel, its characters' targets sit
+    on the reference's pose and the others' halfway; switching a character's database
+    switches its weight."""
+    from racon.sim.humanoid import ROOT_QPOS, layout
+
+    lay = layout()
+    saved, saved_db = env.cfg, env.db_index.copy()
+    try:
+        env.cfg = dataclasses.replace(
+            saved, pd_reference_weight=0.5, pd_reference_weight_by_database={"cartwheel": 1.0}
+        )
+        for databases in ([0, 1] * 4, [1, 0] * 4):
+            env.db_index[:] = databases
+            ref_next = env.table.qpos[env.ref_frame + 1, ROOT_QPOS:]
+            weight = np.where(np.array(databases) == 1, 1.0, 0.5)[:, None]
+            np.testing.assert_allclose(
+                env.pd_targets(np.zeros((env.n, env.sim.nu))),
+                np.clip(weight * ref_next, lay.lower, lay.upper),
+            )
+    finally:
+        env.cfg, env.db_index[:] = saved, saved_db
+    assert np.abs(ref_next).max() > 0.1  # the two weights gave different targets
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"pd_reference_weight": 1.5}, "pd_reference_weight: .* within \\[0, 1\\], not 1.5"),
+        ({"pd_reference_weight_by_database": {"cartwheel": -0.1}}, "cartwheel: .* not -0.1"),
+        ({"pd_reference_weight_by_database": {"cartwheel": "1"}}, "must be a number"),
+        ({"pd_reference_weight_by_database": [1.0]}, "must map database names"),
+    ],
+)
+def test_a_bad_pd_reference_weight_is_refused(settings, message):
+    with pytest.raises(ValueError, match=message):
+        EnvConfig(**settings)
 
 
 def test_one_step_shapes_terms_and_reasons(env):

@@ -299,6 +299,21 @@ def test_a_bad_fixed_retrieval_database_is_a_clear_error(tmp_path, value, messag
     assert result.exit_code == 2 and message in said, result.output
 
 
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("{cartweel: 1.0}", "names databases not trained on: cartweel"),
+        ("{cartwheel: 2}", "cartwheel: the PD reference weight must be within [0, 1], not 2"),
+    ],
+)
+def test_a_bad_pd_reference_weight_by_database_is_a_clear_error(tmp_path, value, message):
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    setting = f"env.pd_reference_weight_by_database={value}"
+    result = CliRunner().invoke(app, [*args, "--set", setting])
+    said = " ".join(result.output.split())  # the console wraps long lines
+    assert result.exit_code == 2 and message in said, result.output
+
+
 def test_bad_override_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(
         app,

@@ -53,6 +53,10 @@ class EnvConfig:
     # the pose itself (sessions 10-11 of docs/training.md: it stays up sooner, moves less
     # like the data, and collapsed after 12 M samples); values between blend the two.
     pd_reference_weight: float = 1.0
+    # pd_reference_weight per database, for the databases named (the others keep it): the
+    # cartwheel set on targets at the reference's pose, where earlier runs rolled, while
+    # locomotion keeps the halfway targets that stay up sooner (docs/training.md, session 21).
+    pd_reference_weight_by_database: dict = field(default_factory=dict)
     learnable_retriever: bool = True  # False: hand-set weights, retrieve every retrieval_interval
     # The fixed retriever retrieves after this many steps without one (every 11th step).
     retrieval_interval: int = 10
@@ -85,10 +89,24 @@ class EnvConfig:
     threads: int = 2
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.pd_reference_weight <= 1.0:
+        by_database = self.pd_reference_weight_by_database
+        if not isinstance(by_database, dict):
             raise ValueError(
-                f"pd_reference_weight must be within [0, 1], not {self.pd_reference_weight}"
+                "pd_reference_weight_by_database must map database names to weights, "
+                f"not {by_database!r}"
             )
+        for name, weight in {
+            "pd_reference_weight": self.pd_reference_weight,
+            **by_database,
+        }.items():
+            if isinstance(weight, bool) or not isinstance(weight, int | float):
+                raise ValueError(
+                    f"{name}: the PD reference weight must be a number, not {weight!r}"
+                )
+            if not 0.0 <= weight <= 1.0:
+                raise ValueError(
+                    f"{name}: the PD reference weight must be within [0, 1], not {weight}"
+                )
         names = self.fixed_retrieval_databases
         # A bare string would match its own substrings below.
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
@@ -389,10 +407,21 @@ class RaconEnv:
         scaled by ``pd_reference_weight``, or around the zero pose without a reference."""
         lay = layout()
         if self.cfg.reference_in_control:
-            base = self.cfg.pd_reference_weight * self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
+            base = self._pd_reference_weights() * self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
         else:
             base = np.zeros((self.n, len(lay.lower)))
         return np.clip(base + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
+
+    def _pd_reference_weights(self) -> np.ndarray | float:
+        """pd_reference_weight, or (N, 1) per character where some databases have their own."""
+        by_database = self.cfg.pd_reference_weight_by_database
+        if not by_database:
+            return self.cfg.pd_reference_weight
+        # From the table's names at each call: the controller adds databases while serving.
+        per_database = np.array(
+            [by_database.get(name, self.cfg.pd_reference_weight) for name in self.table.names]
+        )
+        return per_database[self.db_index, None]
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim

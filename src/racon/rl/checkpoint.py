@@ -37,6 +37,7 @@ ENV_FIELDS = (
     "action_scale_rad",
     "reference_in_control",
     "pd_reference_weight",
+    "pd_reference_weight_by_database",
     "learnable_retriever",
     "retrieval_interval",
     "min_retrieval_interval",

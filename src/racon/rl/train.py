@@ -108,12 +108,13 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive (or null), not {value}")
-        untrained = set(self.env.fixed_retrieval_databases) - set(self.env.databases)
-        if untrained:
-            raise ValueError(
-                f"env.fixed_retrieval_databases names databases not trained on: "
-                f"{', '.join(sorted(untrained))} (env.databases: {', '.join(self.env.databases)})"
-            )
+        for name in ("fixed_retrieval_databases", "pd_reference_weight_by_database"):
+            untrained = set(getattr(self.env, name)) - set(self.env.databases)
+            if untrained:
+                raise ValueError(
+                    f"env.{name} names databases not trained on: {', '.join(sorted(untrained))}"
+                    f" (env.databases: {', '.join(self.env.databases)})"
+                )
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(
                 f"ema_decay must lie between 0 and 1 (or be null), not {self.ema_decay}"
