@@ -5,8 +5,9 @@ process changes between the variants:
 
 - ``baseline`` (with ``--baseline-src``): the ``src`` folder of another checkout (for
   example ``git worktree add /tmp/old COMMIT``), put first on the server's PYTHONPATH;
-- ``this_checkout``: this checkout's server as configured by default, but with
-  ``GC_FREEZE`` off (the variant below turns it on);
+- ``this_checkout``: this checkout's server with the characters stepped in the serving
+  process (``SIM_PROCESS`` off, the default until 2026-12-22) and ``GC_FREEZE`` off (the
+  variant below turns it on);
 - ``this_checkout_sim_process`` (with ``--sim-process``): the same with the characters
   stepped in a process of their own (``RACON_CONTROLLER_SIM_PROCESS``);
 - ``this_checkout_sim_process_threadsN`` (with ``--sim-process-threads N``): that, with N

@@ -524,10 +524,8 @@ def test_a_watched_checkpoint_loads_once_and_again_when_replaced(checkpoint, tmp
 # --- shutdown --------------------------------------------------------------------------------
 
 
-@pytest.mark.e2e
-@MODES
-def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path, sim_process):
-    port = free_port()
+def _serve(port: int, sim_process: bool) -> subprocess.Popen:
+    """A real ``racon controller serve`` process on ``port``, its log on a pipe."""
     env = {
         **os.environ,
         "RACON_CONTROLLER_PORT": str(port),
@@ -537,12 +535,19 @@ def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path, sim_proces
         "RACON_CONTROLLER_THREADS": "1",
         "RACON_CONTROLLER_SIM_PROCESS": str(sim_process).lower(),
     }
-    proc = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-c", "from racon.cli import app; app()", "controller", "serve"],
         env=env,
         stderr=subprocess.PIPE,
         text=True,
     )
+
+
+@pytest.mark.e2e
+@MODES
+def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path, sim_process):
+    port = free_port()
+    proc = _serve(port, sim_process)
     try:
         addr = f"127.0.0.1:{port}"
 
@@ -568,6 +573,71 @@ def test_sigterm_turns_not_serving_and_ends_streams_cleanly(tmp_path, sim_proces
             pid = int(re.search(r"simulation process (\d+) ready", log).group(1))
             with pytest.raises(ProcessLookupError):
                 os.kill(pid, 0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_a_lost_simulation_process_turns_health_not_serving_and_refuses_new_streams():
+    with ThreadedController(_settings(sim_process=True, slots=2)) as proc:
+        os.kill(proc.controller._process.pid, signal.SIGKILL)
+
+        async def main():
+            async with grpc.aio.insecure_channel(target(proc)) as ch:
+                health = health_pb2_grpc.HealthStub(ch)
+                ask = health_pb2.HealthCheckRequest(service="racon.v1.ControllerService")
+                for _ in range(100):
+                    resp = await health.Check(ask, timeout=5)
+                    if resp.status == health_pb2.HealthCheckResponse.NOT_SERVING:
+                        break
+                    await asyncio.sleep(0.05)
+                assert resp.status == health_pb2.HealthCheckResponse.NOT_SERVING
+            async with ControllerClient(target(proc)) as client:
+                s = Stream(client, goal_request(database="cartwheel", speed_mps=1.0))
+                with pytest.raises(grpc.aio.AioRpcError) as exc:
+                    await s.frames(1)
+                # The client's channel checks health itself, so the call may not even leave.
+                assert exc.value.code() == grpc.StatusCode.UNAVAILABLE
+
+        run(main())
+
+
+@pytest.mark.e2e
+def test_a_lost_simulation_process_ends_the_streams_and_the_server_with_an_error():
+    """SIM_PROCESS: if the simulation process dies, running streams end with UNAVAILABLE
+    naming the reason, and the server stops with exit code 1 for its supervisor to see."""
+    port = free_port()
+    proc = _serve(port, sim_process=True)
+    try:
+        addr = f"127.0.0.1:{port}"
+        lines: list[str] = []
+
+        def simulation_pid() -> int:
+            for line in proc.stderr:  # logged before health turns SERVING
+                lines.append(line)
+                found = re.search(r"simulation process (\d+) ready", line)
+                if found:
+                    return int(found.group(1))
+            raise AssertionError("no simulation process in the log: " + "".join(lines))
+
+        pid = simulation_pid()
+
+        async def main():
+            assert await wait_healthy(addr, timeout_s=60)
+            async with ControllerClient(addr) as client:
+                s = Stream(client, goal_request(database="cartwheel", speed_mps=1.0))
+                await s.frames(3)
+                os.kill(pid, signal.SIGKILL)
+                with pytest.raises(grpc.aio.AioRpcError) as exc:
+                    async for _ in s.call:
+                        pass
+                assert exc.value.code() == grpc.StatusCode.UNAVAILABLE
+                assert "simulation process ended" in exc.value.details()
+
+        run(main())
+        assert proc.wait(timeout=30) == 1
+        log = "".join(lines) + proc.stderr.read()
+        assert "stopping, exit code 1: the simulation process ended" in log
     finally:
         if proc.poll() is None:
             proc.kill()

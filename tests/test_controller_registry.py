@@ -140,7 +140,10 @@ def test_a_database_registered_at_run_time_reaches_running_and_new_streams(
     )  # fmt: skip
     with ThreadedRetriever(retriever_settings) as retriever:
         address = f"127.0.0.1:{retriever.grpc_port}"
-        with ThreadedController(_settings(prefix, retriever_address=address)) as proc:
+        # In this process, whatever the default: the refusal below is read from the store
+        # follower's log, which SIM_PROCESS would write in the simulation process.
+        settings = _settings(prefix, retriever_address=address, sim_process=False)
+        with ThreadedController(settings) as proc:
 
             async def main():
                 async with ControllerClient(target(proc)) as client:

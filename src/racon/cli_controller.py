@@ -563,8 +563,12 @@ def _bench_serve(
         bool, typer.Option(help="the controller starts steps early (its STEP_LEAD setting)")
     ] = True,
     sim_process: Annotated[
-        bool, typer.Option(help="the characters step in a process of their own (SIM_PROCESS)")
-    ] = False,
+        bool,
+        typer.Option(
+            "--sim-process/--in-process",
+            help="the characters step in a process of their own (SIM_PROCESS, the default)",
+        ),
+    ] = True,
     out: Annotated[Path, typer.Option(help="JSON summary")] = RESULTS / "serve.json",
 ) -> None:
     """N streams at 30 Hz: on-time share next to a bare 30 Hz loop; goal-to-frame latency."""

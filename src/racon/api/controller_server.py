@@ -140,6 +140,7 @@ class ControllerProcess:
     _simulation: Simulation | None = None
     _http: object = None
     _gc_pauses: GcPauseRecorder | None = None
+    _failure_watch: asyncio.Task | None = None
 
     async def start(self) -> ControllerProcess:
         s = self.settings
@@ -195,6 +196,7 @@ class ControllerProcess:
         self._gc_pauses.install()
         await self.hub.start()
         await self.grpc.set_serving(True)
+        self._failure_watch = asyncio.create_task(self._not_serving_on_failure())
         log.info(
             "controller serving %s (%s mode, %d slots, retriever %s, simulation %s): "
             "gRPC %s:%d, metrics %s",
@@ -209,7 +211,15 @@ class ControllerProcess:
         )
         return self
 
+    async def _not_serving_on_failure(self) -> str:
+        """Health turns NOT_SERVING as soon as the characters can no longer be stepped."""
+        await self.hub.failed.wait()
+        await self.grpc.set_serving(False)
+        return self.hub.failure
+
     async def stop(self) -> None:
+        if self._failure_watch is not None:
+            self._failure_watch.cancel()
         if self.grpc is not None:
             await self.grpc.set_serving(False)
         if self.hub is not None:
@@ -229,7 +239,14 @@ class ControllerProcess:
             await asyncio.to_thread(self.controller.close_all)
 
     async def serve_forever(self) -> None:
-        await serve_until_signal(self, log, "stopping: NOT_SERVING, ending streams")
+        # A lost simulation process ends the server with exit code 1 (after NOT_SERVING and
+        # the streams' UNAVAILABLE), so that its supervisor starts a new one.
+        await serve_until_signal(
+            self, log, "stopping: NOT_SERVING, ending streams", failed=self._failed
+        )
+
+    async def _failed(self) -> str:
+        return await asyncio.shield(self._failure_watch)
 
 
 class ThreadedController(ThreadedProcess[ControllerProcess]):

@@ -9,7 +9,7 @@ import contextlib
 import logging
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
@@ -79,9 +79,12 @@ async def serve_until_signal(
     log: logging.Logger,
     stopping: str,
     started: Callable[[ServerProcess], None] | None = None,
+    failed: Callable[[], Awaitable[str]] | None = None,
 ) -> None:
     """Start ``process`` (then call ``started`` with it) and run it until SIGINT or SIGTERM;
-    then log ``stopping`` (on the process's own logger) and stop it."""
+    then log ``stopping`` (on the process's own logger) and stop it. If ``failed`` (awaited
+    once the process has started) returns first, its reason is logged, the process stopped,
+    and SystemExit(1) raised, so that whatever supervises the server restarts it."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -89,11 +92,24 @@ async def serve_until_signal(
     await process.start()
     if started is not None:
         started(process)
+    waits = [asyncio.ensure_future(stop.wait())]
+    if failed is not None:
+        waits.append(asyncio.ensure_future(failed()))
+    failure = None
     try:
-        await stop.wait()
+        done, _ = await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        if waits[0] not in done:
+            failure = waits[1].result()
     finally:
-        log.info(stopping)
+        for w in waits:
+            w.cancel()
+        if failure is None:
+            log.info(stopping)
+        else:
+            log.error("stopping, exit code 1: %s", failure)
         await process.stop()
+    if failure is not None:
+        raise SystemExit(1)
 
 
 P = TypeVar("P", bound=ServerProcess)

@@ -384,13 +384,14 @@ def bench_serve(
     checkpoint: str | None = None,
     goal_every_s: float = 1.0,
     step_lead: bool = True,
-    sim_process: bool = False,
+    sim_process: bool | None = None,
     gc_freeze: bool | None = None,
 ) -> dict:
-    if gc_freeze is None:  # the server's own default
-        from racon.serving.settings import ControllerSettings
+    from racon.serving.settings import ControllerSettings
 
-        gc_freeze = ControllerSettings.model_fields["gc_freeze"].default
+    defaults = ControllerSettings.model_fields  # None: the server's own default
+    sim_process = defaults["sim_process"].default if sim_process is None else sim_process
+    gc_freeze = defaults["gc_freeze"].default if gc_freeze is None else gc_freeze
     port, metrics_port = free_port(), free_port()
     env = {
         **os.environ,

@@ -33,6 +33,7 @@ from racon.serving.goals import GoalError, GoalInput
 from racon.serving.metrics import ControllerMetrics
 from racon.serving.published import PolicyFeed, PublishedVersion
 from racon.serving.session import ErrorEvent, Frame, Session
+from racon.serving.sim_process import SimulationLost
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,10 @@ class ControllerHub:
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="racon-step")
         self._wakers: dict[str, asyncio.Event] = {}
         self._stopped = False
+        # Set when the characters can no longer be stepped (the simulation process ended):
+        # the hub stops, running streams end with the reason, and the server stops serving.
+        self.failure = ""
+        self.failed = asyncio.Event()
         self._task: asyncio.Task | None = None
         self._watch_task: asyncio.Task | None = None
         self._feed_task: asyncio.Task | None = None
@@ -118,6 +123,9 @@ class ControllerHub:
                 result = await loop.run_in_executor(
                     self._executor, self.controller.tick, due, due + unix_offset
                 )
+            except SimulationLost as exc:
+                self._fail(str(exc))
+                return
             except Exception as exc:
                 if str(exc) != failure:  # a lasting failure is logged once, not 30 times a second
                     log.exception("control step failed")
@@ -132,6 +140,13 @@ class ControllerHub:
                 skipped = int(behind // period)
                 due += skipped * period
                 m.ticks_skipped.inc(skipped)
+
+    def _fail(self, why: str) -> None:
+        self.failure = why
+        self._stopped = True
+        for event in self._wakers.values():
+            event.set()
+        self.failed.set()
 
     def _publish(self, result) -> None:
         m = self.metrics
@@ -238,10 +253,11 @@ class ControllerHub:
 
         Raises GoalError for a bad (or missing) first goal, NoFreeSlot when the controller
         is full and ShuttingDown after :meth:`stop`; a bad later goal is yielded as an
-        ErrorEvent. The stream ends when the hub stops or the consumer closes it.
+        ErrorEvent. The stream ends when the hub stops or the consumer closes it, and with
+        ShuttingDown, naming the reason, when the characters can no longer be stepped.
         """
         if self._stopped:
-            raise ShuttingDown("the controller is shutting down")
+            raise ShuttingDown(self.failure or "the controller is shutting down")
         it = goals.__aiter__()
         try:
             first = await asyncio.wait_for(anext(it), self.first_goal_timeout_s)
@@ -266,6 +282,8 @@ class ControllerHub:
                         yield item
                     continue
                 if self._stopped:
+                    if self.failure:  # not a clean end: the client should know why
+                        raise ShuttingDown(self.failure)
                     return
                 waker.clear()
                 await waker.wait()

@@ -65,8 +65,10 @@ class ControllerSettings(BaseSettings):
     max_impulse_mps: float = Field(3.0, ge=0, le=20, description="longest push, m/s")
     first_goal_timeout_s: float = Field(10.0, gt=0, description="wait for a stream's first goal")
     step_lead: bool = Field(True, description="start each step early, so frames are ready when due")
+    # The default since 2026-12-22: the shorter mean step in 18 of 21 comparisons with 100
+    # physics streams, more frames on time in 5 of 8 pairs (docs/controller.md).
     sim_process: bool = Field(
-        False, description="step the characters in a process of their own (no shared GIL)"
+        True, description="step the characters in a process of their own (no shared GIL)"
     )
     gc_freeze: bool = Field(
         True,
