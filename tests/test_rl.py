@@ -200,6 +200,15 @@ def test_training_with_scaled_values_keeps_the_statistics_in_its_checkpoint(tmp_
     with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
         # Resumed with the statistics, not started again: three rollouts counted.
         assert f.get_tensor("ctrl_critic.value_norm.count").item() == pytest.approx(3 * 128, abs=1)
+    # Continued with another γ, the returns change scale: the statistics restart from the
+    # first rollout after it, for both critics.
+    result = CliRunner().invoke(
+        app, [*args, "--resume", "--set", "iterations=4", "--set", "gamma=0.9"]
+    )
+    assert result.exit_code == 0, result.output
+    with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
+        for critic in ("ctrl_critic", "retr_critic"):
+            assert f.get_tensor(f"{critic}.value_norm.count").item() == pytest.approx(128, abs=1)
 
 
 def test_training_smoke_run_and_resume(tmp_path):

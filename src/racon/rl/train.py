@@ -12,6 +12,7 @@ import copy
 import csv
 import dataclasses
 import json
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,8 @@ from racon.rl.discriminator import discriminator_loss, prior_reward, widen_input
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
 from racon.rl.rollout import REF_TERMS, bootstrap_states, collect_rollout
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -322,6 +325,7 @@ class Trainer:
             mod.load_state_dict(state)
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata()
+        self._restart_value_statistics_if_gamma_changed(json.loads(meta["config"]))
         self.iteration = int(meta["iteration"])
         self.samples = int(meta["samples"])
         self.wall_s = float(meta["wall_s"])
@@ -333,6 +337,21 @@ class Trainer:
             self.opt_retr.load_state_dict(opt["retr"])
             if not widened:  # a widened discriminator's moments start afresh
                 self.opt_disc.load_state_dict(opt["disc"])
+
+    def _restart_value_statistics_if_gamma_changed(self, trained: dict) -> None:
+        """A run continued with another γ: its returns have another scale (up to three
+        times larger from 0.97 to 0.99), but the value normalisers hold statistics over
+        every return seen before and would hardly move, leaving the critics' targets off
+        scale (session 10's γ = 0.99 branch: critic loss 0.2 -> 14). Their counts restart,
+        so the next batch of returns replaces mean and variance; the critics keep their
+        weights, and until that batch values are read on the old scale."""
+        before = trained.get("gamma")
+        if before is None or float(before) == self.cfg.gamma:
+            return
+        for critic in (self.ctrl_critic, self.retr_critic):
+            if critic.value_norm is not None:
+                critic.value_norm.count.zero_()
+        log.info("gamma %s -> %s: value statistics restart", before, self.cfg.gamma)
 
     def progress(self) -> float:
         """How far the run is, 0 to 1: by iterations, or by training time if that ends it first."""
