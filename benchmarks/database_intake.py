@@ -11,11 +11,7 @@ against their schedule while it ran and in the same length of time before it; an
 how long deriving each committed database takes, read from disk (what every controller,
 trainer and evaluation does at start):
 
-    python benchmarks/database_intake.py [--slots 32] [--rounds 5] [--switch-interval-ms MS]
-
-The intake runs with the interpreter's switch interval the follower sets
-(``racon.runtime.gil_handoff``); ``--switch-interval-ms 5`` measures it at Python's
-default instead.
+    python benchmarks/database_intake.py [--slots 32] [--rounds 5]
 
 It writes ``benchmarks/results/database_intake.json``.
 """
@@ -34,7 +30,6 @@ import torch
 from racon.database import registry
 from racon.database.clipdb import ClipDatabase
 from racon.retrieval.retriever import local_retriever
-from racon.runtime.gil_handoff import BACKGROUND_SWITCH_INTERVAL_S, short_switch_interval
 from racon.serving.bench import machine, open_random_sessions
 from racon.serving.controller import Controller, ControllerConfig, check_database
 
@@ -66,20 +61,17 @@ class Clock(threading.Thread):
         return [1e3 * (end - due) for due, end in self.steps if t0 <= due < t1]
 
 
-def take_in(
-    ctl: Controller, retriever, folder: Path, name: str, switch_interval_s: float
-) -> dict[str, float]:
+def take_in(ctl: Controller, retriever, folder: Path, name: str) -> dict[str, float]:
     """The follower's path for one database, timed by stage (seconds)."""
-    with short_switch_interval(switch_interval_s):  # as DatabaseFollower._run does
-        t0 = time.perf_counter()
-        db = ClipDatabase.load(folder)
-        db.manifest["name"] = name
-        check_database(db)
-        t1 = time.perf_counter()
-        retriever.register(name, db, version=1)
-        t2 = time.perf_counter()
-        ctl.add_database(db)
-        t3 = time.perf_counter()
+    t0 = time.perf_counter()
+    db = ClipDatabase.load(folder)
+    db.manifest["name"] = name
+    check_database(db)
+    t1 = time.perf_counter()
+    retriever.register(name, db, version=1)
+    t2 = time.perf_counter()
+    ctl.add_database(db)
+    t3 = time.perf_counter()
     return {"load_s": t1 - t0, "index_s": t2 - t1, "table_s": t3 - t2, "total_s": t3 - t0}
 
 
@@ -104,7 +96,6 @@ def main() -> None:
     ap.add_argument("--checkpoint", default="models/racon/last.safetensors")
     ap.add_argument("--slots", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--switch-interval-ms", type=float, default=1e3 * BACKGROUND_SWITCH_INTERVAL_S)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
 
@@ -127,8 +118,7 @@ def main() -> None:
     for r in range(args.rounds):
         time.sleep(2.0)
         t0 = time.monotonic()
-        name = f"zombie_copy_{r}"
-        stages = take_in(ctl, retriever, folder, name, args.switch_interval_ms / 1e3)
+        stages = take_in(ctl, retriever, folder, f"zombie_copy_{r}")
         t1 = time.monotonic()
         # Steps scheduled until a period after the intake ended can have waited on it.
         during = clock.late_ms(t0, t1 + PERIOD_S)
@@ -152,7 +142,6 @@ def main() -> None:
         "checkpoint": args.checkpoint,
         "database": "zombie",
         "frames": int(registry.load("zombie").qpos.shape[0]),
-        "intake_switch_interval_ms": args.switch_interval_ms,
         "derive_s": derive,
         "rounds": rounds,
         "intake_total_s_median": round(float(np.median([r["total_s"] for r in rounds])), 3),

@@ -362,38 +362,6 @@ def test_the_store_follower_adds_new_names_once_and_leaves_served_ones(
         ctl.close_all()
 
 
-def test_the_running_follower_takes_databases_in_with_a_short_switch_interval(tmp_path):
-    """Beside the steps, the follower's intake hands the GIL back sooner; the interval
-    comes back once the intake is done."""
-    import sys
-    import time
-
-    from racon.retrieval.store import FileStore
-    from racon.runtime.gil_handoff import BACKGROUND_SWITCH_INTERVAL_S
-    from racon.serving.databases import DatabaseFollower
-
-    cartwheel = registry.load("cartwheel")
-    local = LocalRetriever()
-    local.register("cartwheel", cartwheel)
-    ctl = Controller({"cartwheel": cartwheel}, local, ControllerConfig(slots=1, threads=1))
-    seen = []
-    add = ctl.add_database
-    ctl.add_database = lambda db: (seen.append(sys.getswitchinterval()), add(db))[1]
-    store = FileStore(tmp_path)
-    before = sys.getswitchinterval()
-    follower = DatabaseFollower(store, local, poll_s=0.05).start(ctl)
-    try:
-        store.put("cartwheel-late", renamed(cartwheel, "cartwheel-late"))
-        deadline = time.monotonic() + 20
-        while not seen and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert seen == [pytest.approx(BACKGROUND_SWITCH_INTERVAL_S)]
-    finally:
-        follower.stop()
-        ctl.close_all()
-    assert sys.getswitchinterval() == before
-
-
 def test_the_step_lead_follows_recent_steps_and_keeps_half_a_period():
     from racon.serving.hub import step_lead
 

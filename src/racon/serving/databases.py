@@ -24,7 +24,6 @@ from collections.abc import Collection
 from racon.database.clipdb import ClipDatabase, DatabaseError
 from racon.retrieval.retriever import LocalRetriever, UnknownDatabase
 from racon.retrieval.store import DatabaseStore, StoredInfo
-from racon.runtime.gil_handoff import short_switch_interval
 from racon.serving.controller import Controller, DatabaseRefused, check_database
 
 log = logging.getLogger(__name__)
@@ -127,9 +126,7 @@ class DatabaseFollower:
                 self.store.wait(self.poll_s)  # a change announced, or the poll interval
                 if self._stop.is_set():
                     break
-                # The intake runs Python beside the steps: hand the GIL back to them sooner.
-                with short_switch_interval():
-                    self.sync_once(controller)
+                self.sync_once(controller)
             except Exception:  # the store away: the next round catches up
                 log.exception("database store sync failed; retrying")
                 self._stop.wait(self.poll_s)
