@@ -210,11 +210,60 @@ def test_a_database_can_have_its_own_pd_reference_weight(env):
         ({"pd_reference_weight_by_database": {"cartwheel": -0.1}}, "cartwheel: .* not -0.1"),
         ({"pd_reference_weight_by_database": {"cartwheel": "1"}}, "must be a number"),
         ({"pd_reference_weight_by_database": [1.0]}, "must map database names"),
+        ({"max_ref_tilt_gap_deg_by_database": {"cartwheel": 0}}, "between 0 and 180"),
+        ({"max_ref_tilt_gap_deg_by_database": {"cartwheel": "60"}}, "between 0 and 180"),
+        ({"max_ref_tilt_gap_deg_by_database": [60]}, "must map database names"),
     ],
 )
 def test_a_bad_pd_reference_weight_is_refused(settings, message):
     with pytest.raises(ValueError, match=message):
         EnvConfig(**settings)
+
+
+def test_the_tilt_gap_ignores_heading():
+    from racon.env.observations import tilt_gap_deg
+    from racon.motion import quat
+
+    def rot(yaw, roll):  # wxyz: heading about z, then a roll about the pelvis's x axis
+        q_yaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        q_roll = np.array([np.cos(roll / 2), np.sin(roll / 2), 0.0, 0.0])
+        return quat.multiply(q_yaw, q_roll)
+
+    a = np.stack([rot(0.0, 0.0), rot(1.0, 0.0), rot(2.0, np.pi / 4), rot(0.0, np.pi)])
+    b = np.stack([rot(0.0, np.pi / 2), rot(-2.0, 0.0), rot(-1.0, np.pi / 4), rot(0.0, 0.0)])
+    np.testing.assert_allclose(tilt_gap_deg(a, b), [90.0, 0.0, 0.0, 180.0], atol=1e-6)
+
+
+def test_leaving_the_reference_ends_episodes_of_the_databases_named(env):
+    """With max_ref_tilt_gap_deg_by_database naming cartwheel, its characters' episodes end
+    when their pelvis tilts further from the reference's than allowed: terminal like a
+    fall, counted apart from falls; locomotion's characters are not held to it."""
+    saved, saved_db = env.cfg, env.db_index.copy()
+    try:
+        env.cfg = dataclasses.replace(saved, max_ref_tilt_gap_deg_by_database={"cartwheel": 30.0})
+        env.db_index[:] = [0, 1] * 4
+        upright = np.tile([0.0, 0.0, 0.9, 1.0, 0.0, 0.0, 0.0], (8, 1))
+        rolled = upright.copy()
+        rolled[:, 3:7] = [np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0]  # 45 degrees
+        np.testing.assert_array_equal(env._left_reference(upright, rolled), [False, True] * 4)
+        assert not env._left_reference(upright, upright).any()
+        # A limit no step can keep: every cartwheel character leaves its reference at once.
+        env.cfg = dataclasses.replace(saved, max_ref_tilt_gap_deg_by_database={"cartwheel": 1e-6})
+        env.reset(np.arange(8))
+        env.db_index[:] = [0, 1] * 4
+        env.retrieve(None, None)
+        res = env.step(np.zeros((8, 28)))
+        np.testing.assert_array_equal(res.left_reference, [False, True] * 4)
+        assert not (res.fell[1::2] | res.timeout[1::2]).any()
+        np.testing.assert_array_equal(res.terminal, res.fell | res.left_reference)
+        assert res.done[1::2].all()
+        env.cfg = saved
+        env.reset(np.arange(8))
+        env.retrieve(None, None)
+        assert not env.step(np.zeros((8, 28))).left_reference.any()  # off by default
+    finally:
+        env.cfg, env.db_index[:] = saved, saved_db
+        env.reset(np.arange(8))
 
 
 def test_one_step_shapes_terms_and_reasons(env):

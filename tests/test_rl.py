@@ -323,6 +323,52 @@ def test_a_bad_pd_reference_weight_by_database_is_a_clear_error(tmp_path, value,
     assert result.exit_code == 2 and message in said, result.output
 
 
+def test_leaving_the_reference_ends_training_episodes_and_stays_out_of_the_checkpoint(tmp_path):
+    """A run that ends cartwheel episodes when the pelvis leaves its reference's tilt logs
+    those endings apart from falls; evaluation and serving never apply the rule."""
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    setting = "env.max_ref_tilt_gap_deg_by_database={cartwheel: 1.0e-6}"
+    result = CliRunner().invoke(app, [*args, "--set", setting])
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    # Half the characters are on cartwheel, and none can keep within a millionth of a degree.
+    assert all(float(r["episode/left_reference"]) > 0 for r in rows)
+    policy = load_policy(tmp_path / "last.safetensors")
+    assert "max_ref_tilt_gap_deg_by_database" not in policy.env_settings
+    bad = CliRunner().invoke(
+        app, [*args, "--set", "env.max_ref_tilt_gap_deg_by_database={cartweel: 60}"]
+    )
+    said = " ".join(bad.output.split())
+    assert bad.exit_code == 2 and "names databases not trained on: cartweel" in said, bad.output
+
+
+def test_a_rollout_does_not_bootstrap_where_a_character_left_its_reference():
+    from racon.database import registry
+    from racon.env.observations import CONTROL_OBS_DIM
+    from racon.env.racon_env import EnvConfig, RaconEnv
+    from racon.retrieval.retriever import local_retriever
+    from racon.rl.networks import GaussianPolicy, RetrievalPolicy
+    from racon.rl.rollout import collect_rollout
+
+    dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
+    cfg = EnvConfig(
+        num_envs=8,
+        database_probs=(0.5, 0.5),
+        threads=1,
+        max_ref_tilt_gap_deg_by_database={"cartwheel": 1e-6},
+    )
+    env = RaconEnv(cfg, dbs, local_retriever(dbs), seed=0)
+    try:
+        ctrl = GaussianPolicy(CONTROL_OBS_DIM, 28, [16], -1.0)
+        retr = RetrievalPolicy(RETRIEVAL_OBS_DIM, 24, [16], -1.0)
+        roll = collect_rollout(env, ctrl, retr, horizon=6, learnable_retriever=True)
+    finally:
+        env.close()
+    assert roll["reasons"]["left_reference"] > 0
+    # "fell" marks every step without bootstrapping: falls and departures from the reference.
+    assert roll["fell"].sum() == roll["reasons"]["fall"] + roll["reasons"]["left_reference"]
+
+
 def test_bad_override_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(
         app,

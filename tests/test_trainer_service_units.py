@@ -53,7 +53,7 @@ def fake_rollout(spec: RolloutSpec = SPEC, n: int = 3, seed: int = 0) -> dict:
         else:
             roll[key] = rng.standard_normal(shape).astype(np.float32)
     roll["episode_lengths"] = [12, 40]
-    roll["reasons"] = {"fall": 1, "timeout": 1}
+    roll["reasons"] = {"fall": 1, "left_reference": 2, "timeout": 1}
     return roll
 
 
@@ -200,7 +200,11 @@ def test_rollouts_round_trip():
     for key in STEP_KEYS:
         np.testing.assert_array_equal(out[key], roll[key])
     assert out["obs_c"].dtype == np.float32 and out["goal"].dtype == np.float64
-    assert out["episode_lengths"] == [12, 40] and out["reasons"] == {"fall": 1, "timeout": 1}
+    assert out["episode_lengths"] == [12, 40] and out["reasons"] == {
+        "fall": 1,
+        "left_reference": 2,
+        "timeout": 1,
+    }
 
 
 def _npz(arrays: dict) -> bytes:
@@ -214,6 +218,7 @@ def _arrays(roll: dict) -> dict:
     a.update(
         episode_lengths=np.array(roll["episode_lengths"]),
         reasons_fall=np.int64(1),
+        reasons_left_reference=np.int64(0),
         reasons_timeout=np.int64(0),
     )
     return a

@@ -31,12 +31,12 @@ from safetensors.torch import save as st_save
 from racon.database.features import LOCOMOTION_V1
 from racon.distributed.errors import BadPolicy, BadRollout
 from racon.env.observations import DISC_STATE_DIM
-from racon.rl.rollout import REF_TERMS, STEP_KEYS
+from racon.rl.rollout import REASONS, REF_TERMS, STEP_KEYS
 
 BOOL_KEYS = ("fell", "done", "retrieved")
 INDEX_KEYS = ("fake_db",)  # a training database's index, 0 <= i < RolloutSpec.databases
 TERM_KEYS = ("goal", "goal_retrieved", *REF_TERMS)  # reward terms, float64 as the env makes them
-META_KEYS = ("episode_lengths", "reasons_fall", "reasons_timeout")
+META_KEYS = ("episode_lengths", *(f"reasons_{k}" for k in REASONS))
 POLICY_MODULES = ("ctrl", "retr")
 
 
@@ -83,8 +83,8 @@ def encode_rollout(roll: dict) -> bytes:
     """npz bytes of a rollout (the arrays of ``STEP_KEYS`` and the episode statistics)."""
     arrays = {k: np.ascontiguousarray(roll[k]) for k in STEP_KEYS}
     arrays["episode_lengths"] = np.asarray(roll["episode_lengths"], dtype=np.int64)
-    arrays["reasons_fall"] = np.int64(roll["reasons"]["fall"])
-    arrays["reasons_timeout"] = np.int64(roll["reasons"]["timeout"])
+    for k in REASONS:
+        arrays[f"reasons_{k}"] = np.int64(roll["reasons"][k])
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
@@ -150,9 +150,11 @@ def decode_rollout(data: bytes, spec: RolloutSpec, num_envs: int, max_bytes: int
     lengths = out.pop("episode_lengths")
     if lengths.ndim != 1 or lengths.size > horizon * num_envs or (lengths < 0).any():
         raise BadRollout("episode_lengths is not a list of non-negative step counts")
-    fall, timeout = out.pop("reasons_fall"), out.pop("reasons_timeout")
-    if fall.shape != () or timeout.shape != () or fall < 0 or timeout < 0:
-        raise BadRollout("reasons_fall and reasons_timeout must be non-negative scalars")
+    reasons = {k: out.pop(f"reasons_{k}") for k in REASONS}
+    if any(v.shape != () or v < 0 for v in reasons.values()):
+        raise BadRollout(
+            f"{', '.join(f'reasons_{k}' for k in REASONS)} must be non-negative scalars"
+        )
     for key in STEP_KEYS:
         if key in TERM_KEYS:
             out[key] = out[key].astype(np.float64, copy=False)
@@ -161,7 +163,7 @@ def decode_rollout(data: bytes, spec: RolloutSpec, num_envs: int, max_bytes: int
         elif key not in BOOL_KEYS:
             out[key] = out[key].astype(np.float32, copy=False)
     out["episode_lengths"] = [int(x) for x in lengths]
-    out["reasons"] = {"fall": int(fall), "timeout": int(timeout)}
+    out["reasons"] = {k: int(v) for k, v in reasons.items()}
     return out
 
 

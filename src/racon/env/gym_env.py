@@ -73,7 +73,7 @@ class RaconGymEnv(gym.Env):
         reward = float(w.ctrl_goal * res.terms["goal"][0] + w.ctrl_ref * ref)
         info = {k: float(v[0]) for k, v in res.terms.items()}
         obs = self._observe()  # after an episode end, this is the next episode's start
-        return obs, reward, bool(res.fell[0]), bool(res.timeout[0]), info
+        return obs, reward, bool(res.terminal[0]), bool(res.timeout[0]), info
 
     def close(self) -> None:
         if self._env is not None:

@@ -22,6 +22,13 @@ def local_up(root_quat: np.ndarray) -> np.ndarray:
     )
 
 
+def tilt_gap_deg(root_quat: np.ndarray, other_root_quat: np.ndarray) -> np.ndarray:
+    """(N,) degrees between two pelvises' tilts, whatever their headings: the angle between
+    world up as each of them sees it."""
+    cos = np.sum(local_up(root_quat) * local_up(other_root_quat), axis=-1)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
 def in_heading_frame(root_quat: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """World vectors (N, ..., 3) rotated into the heading frame of each character."""
     heading = quat.yaw(root_quat).reshape(-1, *([1] * (vectors.ndim - 2)))

@@ -71,6 +71,11 @@ class EnvConfig:
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
+    # Training only (not stored for evaluation or serving): for the databases named, an
+    # episode also ends, like a fall, when the pelvis tilts this many degrees away from
+    # its reference's, so staying upright beside a rolling reference is no longer a way
+    # to stay alive (docs/training.md, session 22). {}: off.
+    max_ref_tilt_gap_deg_by_database: dict = field(default_factory=dict)
     max_turn_per_clip_rad: float = 0.8
     ref_scales: dict = field(
         default_factory=lambda: {
@@ -107,6 +112,15 @@ class EnvConfig:
                 raise ValueError(
                     f"{name}: the PD reference weight must be within [0, 1], not {weight}"
                 )
+        gaps = self.max_ref_tilt_gap_deg_by_database
+        if not isinstance(gaps, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < 180
+            for v in gaps.values()
+        ):
+            raise ValueError(
+                "max_ref_tilt_gap_deg_by_database must map database names to angles "
+                f"between 0 and 180 degrees, not {gaps!r}"
+            )
         names = self.fixed_retrieval_databases
         # A bare string would match its own substrings below.
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
@@ -128,6 +142,14 @@ class StepResult:
     final_control_obs: np.ndarray  # the values of time-outs
     retrieved: np.ndarray  # (N,) a retrieval happened this step
     episode_steps: np.ndarray  # (N,) length of the episodes that ended (0 elsewhere)
+    # (N,) ended by tilting away from the reference (max_ref_tilt_gap_deg_by_database), not
+    # by a fall: no bootstrapping either.
+    left_reference: np.ndarray | None = None
+
+    @property
+    def terminal(self) -> np.ndarray:
+        """(N,) ended without a value to bootstrap from: a fall, or leaving the reference."""
+        return self.fell if self.left_reference is None else self.fell | self.left_reference
 
 
 def fallen(
@@ -444,8 +466,9 @@ class RaconEnv:
         terms["goal"] = rewards.goal(qvel[:, :2], goal_velocity)
         terms["goal_retrieved"] = rewards.goal(retr_qvel[:, :2], goal_velocity)
         fell = fallen(body, qpos, retr_qpos, sim.state, self.cfg)
-        timeout = (self.steps >= self.max_steps) & ~fell
-        done = fell | timeout
+        left = self._left_reference(qpos, retr_qpos) & ~fell
+        timeout = (self.steps >= self.max_steps) & ~fell & ~left
+        done = fell | left | timeout
         final_r = self.retrieval_observation()
         final_c = self.control_observation()
         lengths = np.where(done, self.steps, 0)
@@ -464,7 +487,19 @@ class RaconEnv:
             final_control_obs=final_c,
             retrieved=self.retrieved.copy(),
             episode_steps=lengths,
+            left_reference=left,
         )
+
+    def _left_reference(self, qpos: np.ndarray, ref_qpos: np.ndarray) -> np.ndarray:
+        """(N,) characters of the databases in ``max_ref_tilt_gap_deg_by_database`` whose
+        pelvis tilts further from their reference's than that database allows."""
+        gaps = self.cfg.max_ref_tilt_gap_deg_by_database
+        if not gaps:
+            return np.zeros(self.n, dtype=bool)
+        # From the table's names at each call, as the PD reference weights are.
+        limit = np.array([gaps.get(name, np.inf) for name in self.table.names])[self.db_index]
+        gap = obs.tilt_gap_deg(qpos[:, 3:ROOT_QPOS], ref_qpos[:, 3:ROOT_QPOS])
+        return gap > limit
 
     def close(self) -> None:
         self.sim.close()

@@ -30,6 +30,9 @@ STEP_KEYS = (
     *REF_TERMS,
     "retrieved",
 )
+# Why episodes ended, counted per rollout: "fell" in STEP_KEYS marks the first two, which
+# are not bootstrapped (leaving the reference: EnvConfig.max_ref_tilt_gap_deg_by_database).
+REASONS = ("fall", "left_reference", "timeout")
 ACTION_CLIP = 3.0
 
 
@@ -38,7 +41,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
     """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons."""
     buf: dict[str, list] = {k: [] for k in STEP_KEYS}
     ended: list[int] = []
-    reasons = {"fall": 0, "timeout": 0}
+    reasons = dict.fromkeys(REASONS, 0)
     for _ in range(horizon):
         obs_r = env.retrieval_observation()
         act_r, logp_r = retr.sample(torch.from_numpy(obs_r))
@@ -58,7 +61,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
             "logp_c": logp_c.numpy(),
             "fin_r": res.final_retrieval_obs,
             "fin_c": res.final_control_obs,
-            "fell": res.fell,
+            "fell": res.terminal,  # no bootstrapping: a fall, or leaving the reference
             "done": res.done,
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
@@ -69,6 +72,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
             buf[key].append(value)
         ended.extend(res.episode_steps[res.done].tolist())
         reasons["fall"] += int(res.fell.sum())
+        reasons["left_reference"] += int(res.left_reference.sum())
         reasons["timeout"] += int(res.timeout.sum())
     out = {k: np.stack(v) for k, v in buf.items()}
     out["episode_lengths"] = ended
@@ -97,5 +101,5 @@ def merge(rollouts: list[dict]) -> dict:
     """Rollouts of several workers (same horizon) as one, concatenated along the env axis."""
     out = {k: np.concatenate([r[k] for r in rollouts], axis=1) for k in STEP_KEYS}
     out["episode_lengths"] = [n for r in rollouts for n in r["episode_lengths"]]
-    out["reasons"] = {k: sum(r["reasons"][k] for r in rollouts) for k in ("fall", "timeout")}
+    out["reasons"] = {k: sum(r["reasons"][k] for r in rollouts) for k in REASONS}
     return out

@@ -111,7 +111,11 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive (or null), not {value}")
-        for name in ("fixed_retrieval_databases", "pd_reference_weight_by_database"):
+        for name in (
+            "fixed_retrieval_databases",
+            "pd_reference_weight_by_database",
+            "max_ref_tilt_gap_deg_by_database",
+        ):
             untrained = set(getattr(self.env, name)) - set(self.env.databases)
             if untrained:
                 raise ValueError(
@@ -505,6 +509,7 @@ class Trainer:
                 if lengths
                 else float("nan"),
                 "episode/falls": roll["reasons"]["fall"],
+                "episode/left_reference": roll["reasons"]["left_reference"],
                 "episode/timeouts": roll["reasons"]["timeout"],
                 "retrieval/rate": float(roll["retrieved"].mean()),
                 "perf/samples_per_s": T * N / elapsed,
