@@ -71,7 +71,8 @@ class EnvConfig:
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
-    # Training only (not stored for evaluation or serving): for the databases named, an
+    # Training only (checkpoints do not apply it: not in ENV_FIELDS, so evaluation and
+    # serving count falls only): for the databases named, an
     # episode also ends, like a fall, when the pelvis tilts this many degrees away from
     # its reference's, so staying upright beside a rolling reference is no longer a way
     # to stay alive (docs/training.md, session 22). {}: off.
@@ -144,12 +145,12 @@ class StepResult:
     episode_steps: np.ndarray  # (N,) length of the episodes that ended (0 elsewhere)
     # (N,) ended by tilting away from the reference (max_ref_tilt_gap_deg_by_database), not
     # by a fall: no bootstrapping either.
-    left_reference: np.ndarray | None = None
+    left_reference: np.ndarray
 
     @property
     def terminal(self) -> np.ndarray:
         """(N,) ended without a value to bootstrap from: a fall, or leaving the reference."""
-        return self.fell if self.left_reference is None else self.fell | self.left_reference
+        return self.fell | self.left_reference
 
 
 def fallen(
