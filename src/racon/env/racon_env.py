@@ -71,11 +71,10 @@ class EnvConfig:
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
-    # Training only (checkpoints do not apply it: not in ENV_FIELDS, so evaluation and
-    # serving count falls only): for the databases named, an
-    # episode also ends, like a fall, when the pelvis tilts this many degrees away from
-    # its reference's, so staying upright beside a rolling reference is no longer a way
-    # to stay alive (docs/training.md, session 22). {}: off.
+    # Training only: for the databases named, an episode also ends, like a fall, when the
+    # pelvis tilts this many degrees away from its reference's, so staying upright beside
+    # a rolling reference is no longer a way to stay alive (docs/training.md, session 22).
+    # {}: off. Not in ENV_FIELDS, so evaluation and serving count falls only.
     max_ref_tilt_gap_deg_by_database: dict = field(default_factory=dict)
     max_turn_per_clip_rad: float = 0.8
     ref_scales: dict = field(
