@@ -439,11 +439,14 @@ class RaconEnv:
         by_database = self.cfg.pd_reference_weight_by_database
         if not by_database:
             return self.cfg.pd_reference_weight
+        return self._per_character(by_database, self.cfg.pd_reference_weight)[:, None]
+
+    def _per_character(self, by_database: dict, default: float) -> np.ndarray:
+        """(N,) each character's value of a per-database setting (``default`` for databases
+        it does not name), by its current database."""
         # From the table's names at each call: the controller adds databases while serving.
-        per_database = np.array(
-            [by_database.get(name, self.cfg.pd_reference_weight) for name in self.table.names]
-        )
-        return per_database[self.db_index, None]
+        per_database = np.array([by_database.get(name, default) for name in self.table.names])
+        return per_database[self.db_index]
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim
@@ -496,8 +499,7 @@ class RaconEnv:
         gaps = self.cfg.max_ref_tilt_gap_deg_by_database
         if not gaps:
             return np.zeros(self.n, dtype=bool)
-        # From the table's names at each call, as the PD reference weights are.
-        limit = np.array([gaps.get(name, np.inf) for name in self.table.names])[self.db_index]
+        limit = self._per_character(gaps, np.inf)
         gap = obs.tilt_gap_deg(qpos[:, 3:ROOT_QPOS], ref_qpos[:, 3:ROOT_QPOS])
         return gap > limit
 
