@@ -198,9 +198,47 @@ def test_a_database_can_have_its_own_pd_reference_weight(env):
                 env.pd_targets(np.zeros((env.n, env.sim.nu))),
                 np.clip(weight * ref_next, lay.lower, lay.upper),
             )
+            some = np.array([0, 3, 5])  # serving asks for the characters with a session
+            np.testing.assert_allclose(
+                env.pd_targets(np.zeros((3, env.sim.nu)), some),
+                np.clip(weight[some] * ref_next[some], lay.lower, lay.upper),
+            )
     finally:
         env.cfg, env.db_index[:] = saved, saved_db
     assert np.abs(ref_next).max() > 0.1  # the two weights gave different targets
+
+
+def test_some_characters_alone_are_observed_driven_and_stepped_as_in_the_whole_batch(env):
+    """Serving computes observations, PD targets and physics for the characters with a
+    session only: each is those characters' rows of the whole batch's, bit for bit, and
+    the characters left out are not stepped."""
+    sim, some = env.sim, np.array([1, 4, 6])
+    rest = np.setdiff1d(np.arange(env.n), some)
+    np.testing.assert_array_equal(env.query(some), env.query()[some])
+    np.testing.assert_array_equal(
+        env.retrieval_observation(some), env.retrieval_observation()[some]
+    )
+    np.testing.assert_array_equal(env.control_observation(some), env.control_observation()[some])
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (env.n, sim.nu))
+    targets = env.pd_targets(actions)
+    np.testing.assert_array_equal(env.pd_targets(actions[some], some), targets[some])
+    before, body_before = sim.state.copy(), sim.body_pos.copy()
+    try:
+        sim.step(targets)
+        whole, whole_body = sim.state.copy(), sim.body_pos.copy()
+        sim.state[:] = before
+        sim.update_kinematics()
+        sim.step(targets[some], some)
+        np.testing.assert_array_equal(sim.state[some], whole[some])
+        np.testing.assert_array_equal(sim.body_pos[some], whole_body[some])
+        np.testing.assert_array_equal(sim.state[rest], before[rest])
+        np.testing.assert_array_equal(sim.body_pos[rest], body_before[rest])
+        assert not np.array_equal(whole[some], before[some])  # the step moved them
+        sim.step(targets[:0], np.array([], dtype=int))  # nobody to step: nothing changes
+        np.testing.assert_array_equal(sim.state[rest], before[rest])
+    finally:
+        sim.state[:] = before
+        sim.update_kinematics()
 
 
 @pytest.mark.parametrize(

@@ -263,6 +263,61 @@ def test_physics_mode_pushes_falls_and_no_nan(controller):
         controller.tick()
 
 
+class _Recording:
+    """A stand-in that passes every call on and records the batch size of each call to the
+    methods named, by method."""
+
+    def __init__(self, inner, **sizes) -> None:
+        self.inner, self.size_of = inner, sizes
+        self.sizes = {name: [] for name in sizes}
+
+    def __getattr__(self, name):
+        attr = getattr(self.inner, name)
+        if name not in self.size_of:
+            return attr
+
+        def call(*args, **kw):
+            self.sizes[name].append(self.size_of[name](*args))
+            return attr(*args, **kw)
+
+        return call
+
+
+def test_physics_mode_steps_and_queries_for_the_characters_with_a_session_only(
+    controller, monkeypatch
+):
+    """Parked slots cost nothing: both policies, the physics and the retrievals run for the
+    characters with a session only, and parked slots keep their parked state."""
+    policy = random_policy(controller, hidden=(32, 32))
+    controller.policy = policy
+    s = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    sim = controller.env.sim
+    try:
+        controller.tick()
+        parked = np.flatnonzero(~controller.active)
+        start = sim.state[s.slot].copy()
+        controller.retriever.calls.clear()
+        physics = _Recording(sim._runner, rollout=lambda model, datas, state, *_: len(state))
+        monkeypatch.setattr(sim, "_runner", physics)
+        policies = _Recording(
+            policy, control_actions=len, retrieval_actions=lambda obs, rng: len(obs)
+        )
+        controller.policy = policies
+        for _ in range(10):
+            controller.tick()
+        assert parked.size == 3
+        assert physics.sizes["rollout"] == [1] * 10
+        assert policies.sizes == {"control_actions": [1] * 10, "retrieval_actions": [1] * 10}
+        np.testing.assert_array_equal(sim.state[parked], controller._parked_state[parked])
+        assert not np.array_equal(sim.state[s.slot], start)
+        assert controller.retriever.calls  # the session's character retrieved, alone
+        assert all(count == 1 for _, count in controller.retriever.calls)
+    finally:
+        controller.policy = None
+        controller.close(s)
+        controller.tick()
+
+
 def _with_layout(db, name: str, layout: str):
     manifest = {**db.manifest, "name": name}
     manifest["feature_layout"] = {**manifest["feature_layout"], "name": layout}

@@ -91,7 +91,7 @@ def controller_serve(
     host: Annotated[str | None, typer.Option(help="bind address [RACON_CONTROLLER_HOST]")] = None,
     port: Annotated[int | None, typer.Option(help="gRPC port [RACON_CONTROLLER_PORT]")] = None,
     metrics_port: Annotated[int | None, typer.Option(help="Prometheus port")] = None,
-    slots: Annotated[int | None, typer.Option(help="characters simulated together")] = None,
+    slots: Annotated[int | None, typer.Option(help="sessions served at once")] = None,
     databases: Annotated[str | None, typer.Option(help="comma-separated database names")] = None,
     checkpoint: Annotated[Path | None, typer.Option(help="policy checkpoint (safetensors)")] = None,
     retriever: Annotated[

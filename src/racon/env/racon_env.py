@@ -32,6 +32,9 @@ from racon.sim.humanoid import ROOT_QPOS, layout
 
 # Bodies whose origin below this height means the character fell (hands and feet may touch).
 FALL_BODIES = ("pelvis", "torso", "head")
+# The observations take the characters they are for: all of them in training, those with a
+# session when serving (parked slots cost nothing).
+ALL = slice(None)
 
 
 @dataclass
@@ -326,34 +329,37 @@ class RaconEnv:
 
     # --- retrieval half-step --------------------------------------------------------
 
-    def query(self) -> np.ndarray:
+    def query(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """Raw queries (N, 24) from the characters' states and goals (the keys' extractor)."""
-        qpos, qvel = self.sim.qpos, self.sim.qvel
+        qpos, qvel = self.sim.qpos[idx], self.sim.qvel[idx]
+        velocity = self.goals.velocity[idx]
         root_quat = qpos[:, 3:ROOT_QPOS]
-        goal_local = obs.goal(root_quat, self.goals.velocity)
-        dyaw = np.angle(np.exp(1j * (self.goals.direction - quat.yaw(root_quat))))
+        goal_local = obs.goal(root_quat, velocity)
+        dyaw = np.angle(np.exp(1j * (self.goals.direction[idx] - quat.yaw(root_quat))))
         turn = np.clip(dyaw, -self.cfg.max_turn_per_clip_rad, self.cfg.max_turn_per_clip_rad)
-        moving = np.linalg.norm(self.goals.velocity, axis=1) > rewards.STILL_MPS
+        moving = np.linalg.norm(velocity, axis=1) > rewards.STILL_MPS
         return raw_query(
             qpos[:, :3],
             root_quat,
             qvel[:, :3],
-            self.sim.body_pos,
+            self.sim.body_pos[idx],
             goal_local,
             np.where(moving, turn, 0.0),
         )
 
-    def character_observation(self) -> np.ndarray:
-        return obs.character(self.sim.qpos, self.sim.qvel, self.sim.body_pos)
+    def character_observation(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        sim = self.sim
+        return obs.character(sim.qpos[idx], sim.qvel[idx], sim.body_pos[idx])
 
-    def retrieval_observation(self) -> np.ndarray:
+    def retrieval_observation(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """(N, 108 + 2 + 24 + 1): character, goal, raw query, share of the clip left."""
-        left = (self.table.motion_end[self.ref_frame] - self.ref_frame).astype(float)
+        frame = self.ref_frame[idx]
+        left = (self.table.motion_end[frame] - frame).astype(float)
         return np.concatenate(
             [
-                self.character_observation(),
-                obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
-                self.query(),
+                self.character_observation(idx),
+                obs.goal(self.sim.qpos[idx, 3:ROOT_QPOS], self.goals.velocity[idx]),
+                self.query(idx),
                 np.minimum(left / 15.0, 2.0)[:, None],
             ],
             axis=1,
@@ -384,13 +390,14 @@ class RaconEnv:
         if idx_all.size == 0:
             self.since_retrieval += 1
             return
-        queries = self.query()
+        queries = self.query(idx_all)
         qpos = self.sim.qpos
         for d, name in enumerate(self.table.names):
-            idx = idx_all[self.db_index[idx_all] == d]
+            mine = self.db_index[idx_all] == d
+            idx = idx_all[mine]
             if idx.size == 0:
                 continue
-            found = self.retriever.retrieve(name, queries[idx], weights[idx], k=1)
+            found = self.retriever.retrieve(name, queries[mine], weights[idx], k=1)
             frames = self.table.clip_start(d, found.ids[:, 0])
             clip = self.table.qpos[frames]
             align = alignment(clip[:, :3], clip[:, 3:7], qpos[idx, :3], qpos[idx, 3:7])
@@ -408,38 +415,40 @@ class RaconEnv:
 
     # --- control half-step ----------------------------------------------------------
 
-    def control_observation(self) -> np.ndarray:
+    def control_observation(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
+        qpos = self.sim.qpos[idx]
         if self.cfg.reference_in_control:
-            ref_qpos, ref_qvel, ref_body = self.reference_state(1)
-            ref = obs.reference(self.sim.qpos, ref_qpos, ref_qvel, ref_body)
+            ref_qpos, ref_qvel, ref_body = self.reference_state(1, idx)
+            ref = obs.reference(qpos, ref_qpos, ref_qvel, ref_body)
         else:
-            ref = np.zeros((self.n, obs.REFERENCE_DIM))  # same width, so one network code
+            ref = np.zeros((qpos.shape[0], obs.REFERENCE_DIM))  # same width, one network code
         return np.concatenate(
             [
-                self.character_observation(),
-                obs.goal(self.sim.qpos[:, 3:ROOT_QPOS], self.goals.velocity),
+                self.character_observation(idx),
+                obs.goal(qpos[:, 3:ROOT_QPOS], self.goals.velocity[idx]),
                 ref,
             ],
             axis=1,
         ).astype(np.float32)
 
-    def pd_targets(self, actions: np.ndarray) -> np.ndarray:
+    def pd_targets(self, actions: np.ndarray, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """PD targets within the joint limits: residuals around the reference's next pose
         scaled by ``pd_reference_weight``, or around the zero pose without a reference."""
         lay = layout()
         if self.cfg.reference_in_control:
-            base = self._pd_reference_weights() * self.table.qpos[self.ref_frame + 1, ROOT_QPOS:]
+            next_pose = self.table.qpos[self.ref_frame[idx] + 1, ROOT_QPOS:]
+            base = self._pd_reference_weights(idx) * next_pose
         else:
-            base = np.zeros((self.n, len(lay.lower)))
+            base = np.zeros((actions.shape[0], len(lay.lower)))
         return np.clip(base + self.cfg.action_scale_rad * actions, lay.lower, lay.upper)
 
-    def _pd_reference_weights(self) -> np.ndarray | float:
+    def _pd_reference_weights(self, idx: np.ndarray | slice = ALL) -> np.ndarray | float:
         """pd_reference_weight, or (N, 1) per character where some databases have their own."""
         by_database = self.cfg.pd_reference_weight_by_database
         if not by_database:
             return self.cfg.pd_reference_weight
-        return self._per_character(by_database, self.cfg.pd_reference_weight)[:, None]
+        return self._per_character(by_database, self.cfg.pd_reference_weight)[idx, None]
 
     def _per_character(self, by_database: dict, default: float) -> np.ndarray:
         """(N,) each character's value of a per-database setting (``default`` for databases

@@ -425,8 +425,16 @@ class Controller:
         retrieval_error = None
         try:
             if mode == PHYSICS:
-                log_w, flags = policy.retrieval_actions(env.retrieval_observation(), self.rng)
-                env.retrieve(log_w, flags & self.active)
+                # The policy runs for the characters with a session only; parked slots
+                # retrieve nothing (their flags stay False).
+                part_w, part_flags = policy.retrieval_actions(
+                    env.retrieval_observation(idx), self.rng
+                )
+                log_w = np.zeros((self.capacity, part_w.shape[1]))
+                log_w[idx] = part_w
+                flags = np.zeros(self.capacity, dtype=bool)
+                flags[idx] = part_flags
+                env.retrieve(log_w, flags)
             else:
                 env.retrieve(None, None)
         except Exception as exc:  # a retriever that fails must not stop the characters
@@ -443,10 +451,10 @@ class Controller:
         fell = np.zeros(idx.size, dtype=bool)
         ref_qpos = np.zeros((idx.size, sim.nq))
         if mode == PHYSICS:
-            actions = policy.control_actions(env.control_observation())
+            # Parked slots are not stepped: they stay in their parked state.
+            actions = policy.control_actions(env.control_observation(idx))
             actions[~np.isfinite(actions).all(axis=1)] = 0.0
-            sim.step(env.pd_targets(actions))
-            sim.state[parked] = self._parked_state[parked]
+            sim.step(env.pd_targets(actions, idx), idx)
             env.ref_frame[idx[can_step]] += 1
             env.steps[idx] += 1
             if idx.size:

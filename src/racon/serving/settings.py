@@ -25,7 +25,7 @@ class ControllerSettings(BaseSettings):
     metrics_port: int | None = Field(
         9102, ge=0, le=65535, description="Prometheus /metrics port (unset: no metrics server)"
     )
-    slots: int = Field(128, ge=1, le=4096, description="characters simulated together")
+    slots: int = Field(128, ge=1, le=4096, description="sessions served at once")
     threads: int = Field(2, ge=1, le=64, description="MuJoCo rollout threads")
     torch_threads: int = Field(1, ge=1, le=64, description="threads for policy inference")
     databases: Annotated[list[str], NoDecode] = Field(

@@ -68,19 +68,25 @@ class BatchSim:
         self.warmstart[idx] = 0.0
         self.update_kinematics(idx)
 
-    def step(self, ctrl: np.ndarray) -> None:
-        """One control step: ``ctrl`` (N, 28) PD targets held for every physics substep."""
+    def step(self, ctrl: np.ndarray, idx: np.ndarray | None = None) -> None:
+        """One control step: ``ctrl`` (N, 28) PD targets held for every physics substep; or
+        (len(idx), 28) for the characters ``idx`` alone, the others left as they are."""
+        rows = slice(None) if idx is None else idx
+        state = self.state[rows]
+        if state.shape[0] == 0:
+            return
+        out = self._out_state[: state.shape[0]]
         self._runner.rollout(
             self.model,
             self._datas,
-            self.state,
+            state,
             ctrl[:, None, :],
             nstep=self.substeps,
-            initial_warmstart=self.warmstart,
-            state=self._out_state,
+            initial_warmstart=self.warmstart[rows],
+            state=out,
         )
-        self.state[:] = self._out_state[:, -1]
-        self.update_kinematics()
+        self.state[rows] = out[:, -1]
+        self.update_kinematics(idx)
 
     def update_kinematics(self, idx: np.ndarray | None = None) -> None:
         """Body positions of characters ``idx`` (all by default) from their qpos."""
@@ -92,7 +98,7 @@ class BatchSim:
         # 3x3 products down the tree) agreed to 1e-15 m but took 3.5 times as long.
         qpos, xpos = data.qpos, data.xpos[1:]
         states, body_pos = self.qpos, self.body_pos
-        for i in range(self.num) if idx is None else np.atleast_1d(idx):
+        for i in range(self.num) if idx is None else np.atleast_1d(idx).tolist():
             qpos[:] = states[i]
             kinematics(model, data)
             body_pos[i] = xpos
