@@ -294,6 +294,53 @@ def test_a_conditioned_discriminator_gets_each_databases_demonstrations_as_label
     trainer.env.close()
 
 
+def test_the_retrieval_policy_learns_only_where_its_action_decided_the_retrieval(
+    tmp_path, monkeypatch
+):
+    """On the fixed retriever's databases the retrieval policy's action is unused: its
+    update takes the other characters' steps only, and with every character on the fixed
+    retriever it is not updated at all, while the controller still is."""
+    import racon.rl.train as train_module
+
+    sizes: dict[str, list[int]] = {}
+    real_update = train_module.ppo_update
+
+    def recording(policy, critic, opt, batch, cfg):
+        label = "retr" if policy is trainer.retr else "ctrl"
+        sizes.setdefault(label, []).append(batch["obs"].shape[0])
+        return real_update(policy, critic, opt, batch, cfg)
+
+    monkeypatch.setattr(train_module, "ppo_update", recording)
+    fixed = "env.fixed_retrieval_databases=[cartwheel]"
+    cfg = load_train_config("configs/train/smoke.yaml", [fixed])
+    trainer = Trainer(cfg, tmp_path / "mixed")
+    try:
+        roll = trainer.collect()
+        on_cartwheel = roll["retr_acted"] == 0
+        assert 0 < on_cartwheel.mean() < 1  # half the characters start on cartwheel
+        stats = trainer.learn(roll, 0.0, 0.0)
+    finally:
+        trainer.env.close()
+    samples = roll["done"].size
+    assert sizes == {"ctrl": [samples], "retr": [int((~on_cartwheel).sum())]}
+    assert stats["retr/acted_share"] == pytest.approx(1 - on_cartwheel.mean())
+
+    sizes.clear()
+    cfg = load_train_config("configs/train/smoke.yaml", [fixed, "env.database_probs=[0.0,1.0]"])
+    trainer = Trainer(cfg, tmp_path / "all_fixed")
+    try:
+        before = {k: v.clone() for k, v in trainer.retr.state_dict().items()}
+        stats = trainer.iterate()
+        after = trainer.retr.state_dict()
+    finally:
+        trainer.env.close()
+    assert stats["retr/acted_share"] == 0.0 and list(sizes) == ["ctrl"]
+    for key, value in before.items():
+        if key.startswith("norm."):
+            continue  # the observation statistics still follow the states
+        torch.testing.assert_close(after[key], value, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize(
     ("value", "message"),
     [

@@ -13,6 +13,7 @@ import torch
 from racon.api import generate
 from racon.api.v1 import trainer_pb2 as pb
 from racon.distributed.codec import (
+    BOOL_KEYS,
     RolloutSpec,
     decode_rollout,
     encode_policy,
@@ -44,7 +45,7 @@ def fake_rollout(spec: RolloutSpec = SPEC, n: int = 3, seed: int = 0) -> dict:
     roll = {}
     for key in STEP_KEYS:
         shape = (spec.horizon, n, *spec.trailing(key))
-        if key in ("fell", "done", "retrieved"):
+        if key in BOOL_KEYS:
             roll[key] = rng.random(shape) < 0.2
         elif key in ("goal", "goal_retrieved") or key.startswith("ref_"):
             roll[key] = rng.random(shape)

@@ -29,6 +29,7 @@ STEP_KEYS = (
     "goal_retrieved",
     *REF_TERMS,
     "retrieved",
+    "retr_acted",
 )
 # Why episodes ended, counted per rollout: "fell" in STEP_KEYS marks the first two, which
 # are not bootstrapped (leaving the reference: EnvConfig.max_ref_tilt_gap_deg_by_database).
@@ -46,6 +47,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
         obs_r = env.retrieval_observation()
         act_r, logp_r = retr.sample(torch.from_numpy(obs_r))
         a_r = act_r.numpy()
+        retr_acted = env.retrieval_policy_acts(learnable_retriever)
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
         obs_c = env.control_observation()
         dist = ctrl.distribution(torch.from_numpy(obs_c))
@@ -66,6 +68,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
             "retrieved": res.retrieved,
+            "retr_acted": retr_acted,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},
         }
         for key, value in step.items():

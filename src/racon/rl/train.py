@@ -410,6 +410,9 @@ class Trainer:
         ):
             mod.update(flat(roll[key]))
         stats: dict[str, float] = {"ppo/lr": self.set_learning_rate()}
+        # The retrieval policy learns from the steps where its action decided the retrieval
+        # only: on the fixed retriever's databases its action is unused, and its log-probs
+        # there would train it on noise (env.fixed_retrieval_databases).
         parts = [
             (
                 "ctrl",
@@ -421,6 +424,7 @@ class Trainer:
                 "logp_c",
                 "fin_c",
                 r_ctrl,
+                None,
             )
         ]
         if cfg.env.learnable_retriever:
@@ -435,9 +439,10 @@ class Trainer:
                     "logp_r",
                     "fin_r",
                     r_retr,
+                    flat(roll["retr_acted"]),
                 )
             )
-        for label, policy, critic, opt, ok, ak, lk, fk, reward in parts:
+        for label, policy, critic, opt, ok, ak, lk, fk, reward, acted in parts:
             with torch.no_grad():
                 values = critic(flat(roll[ok])).numpy().reshape(T, N)
                 after = bootstrap_states(roll[ok], roll[fk], roll["done"])
@@ -469,9 +474,14 @@ class Trainer:
                 "adv": flat(adv),
                 "returns": flat(ret),
             }
+            stats[f"{label}/reward"] = float(reward.mean())
+            if acted is not None:
+                stats[f"{label}/acted_share"] = float(acted.float().mean())
+                if not acted.any():
+                    continue
+                batch = {k: v[acted] for k, v in batch.items()}
             for k, v in ppo_update(policy, critic, opt, batch, cfg.ppo).items():
                 stats[f"{label}/{k}"] = v
-            stats[f"{label}/reward"] = float(reward.mean())
         # Discriminator: demonstrations from the training databases against this rollout.
         if labels is None:
             self.disc.norm.update(self._real(cfg.disc.minibatch * 2))
