@@ -287,9 +287,12 @@ def test_physics_mode_steps_and_queries_for_the_characters_with_a_session_only(
     controller, monkeypatch
 ):
     """Parked slots cost nothing: both policies, the physics and the retrievals run for the
-    characters with a session only, and parked slots keep their parked state."""
+    characters with a session only, and parked slots keep their parked state. With no
+    session at all, a step runs nothing."""
     policy = random_policy(controller, hidden=(32, 32))
     controller.policy = policy
+    empty = controller.tick()
+    assert empty.frames == [] and empty.mode == "physics" and empty.active == 0
     s = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
     sim = controller.env.sim
     try:

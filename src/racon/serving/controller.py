@@ -425,16 +425,7 @@ class Controller:
         retrieval_error = None
         try:
             if mode == PHYSICS:
-                # The policy runs for the characters with a session only; parked slots
-                # retrieve nothing (their flags stay False).
-                part_w, part_flags = policy.retrieval_actions(
-                    env.retrieval_observation(idx), self.rng
-                )
-                log_w = np.zeros((self.capacity, part_w.shape[1]))
-                log_w[idx] = part_w
-                flags = np.zeros(self.capacity, dtype=bool)
-                flags[idx] = part_flags
-                env.retrieve(log_w, flags)
+                env.retrieve(*self._retrieval_actions(policy, idx))
             else:
                 env.retrieve(None, None)
         except Exception as exc:  # a retriever that fails must not stop the characters
@@ -452,9 +443,10 @@ class Controller:
         ref_qpos = np.zeros((idx.size, sim.nq))
         if mode == PHYSICS:
             # Parked slots are not stepped: they stay in their parked state.
-            actions = policy.control_actions(env.control_observation(idx))
-            actions[~np.isfinite(actions).all(axis=1)] = 0.0
-            sim.step(env.pd_targets(actions, idx), idx)
+            if idx.size:
+                actions = policy.control_actions(env.control_observation(idx))
+                actions[~np.isfinite(actions).all(axis=1)] = 0.0
+                sim.step(env.pd_targets(actions, idx), idx)
             env.ref_frame[idx[can_step]] += 1
             env.steps[idx] += 1
             if idx.size:
@@ -499,6 +491,17 @@ class Controller:
         )
         self.tick_count += 1
         return result
+
+    def _retrieval_actions(self, policy, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Log-weights and retrieve flags of every slot, from the retrieval policy run for
+        the characters with a session only; parked slots get zeros and no flag."""
+        log_w = np.zeros_like(self.env.last_weights, dtype=np.float64)
+        flags = np.zeros(self.capacity, dtype=bool)
+        if idx.size:
+            log_w[idx], flags[idx] = policy.retrieval_actions(
+                self.env.retrieval_observation(idx), self.rng
+            )
+        return log_w, flags
 
     def _frames(
         self, idx, sessions, goals, mode, policy, fell, retrieved, ref_qpos, sched_mono, sched_unix
