@@ -405,10 +405,10 @@ class RaconEnv:
         self.since_retrieval[want] = 0
         self.since_retrieval[~want] += 1
 
-    def retrieval_policy_acts(self, learnable_retriever: bool = True) -> np.ndarray:
+    def retrieval_policy_acts(self) -> np.ndarray:
         """(N,) the characters whose retrieval the policy's action decides at this step:
         none without a learnable retriever, and none of the databases on the fixed one."""
-        if not (learnable_retriever and self.cfg.learnable_retriever):
+        if not self.cfg.learnable_retriever:
             return np.zeros(self.n, dtype=bool)
         return ~self._fixed_retrieval()
 

@@ -47,7 +47,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
         obs_r = env.retrieval_observation()
         act_r, logp_r = retr.sample(torch.from_numpy(obs_r))
         a_r = act_r.numpy()
-        retr_acted = env.retrieval_policy_acts(learnable_retriever)
+        retr_acted = env.retrieval_policy_acts()
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
         obs_c = env.control_observation()
         dist = ctrl.distribution(torch.from_numpy(obs_c))

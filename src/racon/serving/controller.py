@@ -441,26 +441,24 @@ class Controller:
         can_step = env.ref_frame[idx] + 2 < table.motion_end[env.ref_frame[idx]]
         fell = np.zeros(idx.size, dtype=bool)
         ref_qpos = np.zeros((idx.size, sim.nq))
-        if mode == PHYSICS:
+        if mode == PHYSICS and idx.size:
             # Parked slots are not stepped: they stay in their parked state.
-            if idx.size:
-                actions = policy.control_actions(env.control_observation(idx))
-                actions[~np.isfinite(actions).all(axis=1)] = 0.0
-                sim.step(env.pd_targets(actions, idx), idx)
+            actions = policy.control_actions(env.control_observation(idx))
+            actions[~np.isfinite(actions).all(axis=1)] = 0.0
+            sim.step(env.pd_targets(actions, idx), idx)
             env.ref_frame[idx[can_step]] += 1
             env.steps[idx] += 1
-            if idx.size:
-                ref_qpos = env.reference_state(0, idx)[0]
-                qpos = sim.qpos[idx]
-                fell = fallen(sim.body_pos[idx], qpos, ref_qpos, sim.state[idx], env.cfg)
-                down = idx[fell]
-                if down.size:
-                    where = np.nan_to_num(sim.qpos[down, :3], nan=0.0, posinf=0.0, neginf=0.0)
-                    heading = np.nan_to_num(quat.yaw(np.nan_to_num(sim.qpos[down, 3:7], nan=1.0)))
-                    goal = env.goals.velocity[down]
-                    self._spawn(down, env.db_index[down], where, heading, goal)
-                    ref_qpos[fell] = env.reference_state(0, down)[0]
-        elif idx.size:
+            ref_qpos = env.reference_state(0, idx)[0]
+            qpos = sim.qpos[idx]
+            fell = fallen(sim.body_pos[idx], qpos, ref_qpos, sim.state[idx], env.cfg)
+            down = idx[fell]
+            if down.size:
+                where = np.nan_to_num(sim.qpos[down, :3], nan=0.0, posinf=0.0, neginf=0.0)
+                heading = np.nan_to_num(quat.yaw(np.nan_to_num(sim.qpos[down, 3:7], nan=1.0)))
+                goal = env.goals.velocity[down]
+                self._spawn(down, env.db_index[down], where, heading, goal)
+                ref_qpos[fell] = env.reference_state(0, down)[0]
+        elif mode == KINEMATIC and idx.size:
             env.ref_frame[idx[can_step]] += 1
             env.steps[idx] += 1
             ref_qpos, ref_qvel, _ = env.reference_state(0, idx)
