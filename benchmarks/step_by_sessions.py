@@ -25,9 +25,8 @@ import torch
 from racon.database import registry
 from racon.retrieval.retriever import local_retriever
 from racon.rl.checkpoint import load_policy
-from racon.serving.bench import machine
+from racon.serving.bench import machine, open_random_sessions
 from racon.serving.controller import Controller, ControllerConfig
-from racon.serving.goals import GoalInput
 
 OUT = Path(__file__).parent / "results" / "step_by_sessions.json"
 CHECKPOINT = Path(__file__).parent.parent / "models" / "racon" / "last.safetensors"
@@ -38,15 +37,7 @@ DATABASES = ("locomotion", "cartwheel")
 def controller(dbs, slots: int, sessions: int) -> Controller:
     ctl = Controller(dbs, local_retriever(dbs), ControllerConfig(slots=slots, threads=2))
     ctl.policy = load_policy(CHECKPOINT)
-    rng = np.random.default_rng(0)
-    for k in range(sessions):
-        ctl.open(
-            GoalInput(
-                direction_rad=float(rng.uniform(-np.pi, np.pi)),
-                speed_mps=float(rng.uniform(0.5, 2.0)),
-                database=DATABASES[k % len(DATABASES)],
-            )
-        )
+    open_random_sessions(ctl, DATABASES, (0.5, 2.0), count=sessions)
     for _ in range(5):
         ctl.tick()  # warm up: first retrievals, torch kernels
     return ctl

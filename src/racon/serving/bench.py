@@ -120,14 +120,18 @@ def random_policy(controller, hidden=(512, 256), seed: int = 0):
 
 
 def open_random_sessions(
-    ctl, databases: tuple[str, ...], speeds_mps: tuple[float, float], seed: int = 0
+    ctl,
+    databases: tuple[str, ...],
+    speeds_mps: tuple[float, float],
+    seed: int = 0,
+    count: int | None = None,
 ) -> None:
-    """Fill every slot of ``ctl`` with a session: a random heading, a speed drawn from
-    ``speeds_mps``, the databases in turn."""
+    """Open ``count`` sessions on ``ctl`` (every slot by default): a random heading, a
+    speed drawn from ``speeds_mps``, the databases in turn."""
     from racon.serving.goals import GoalInput
 
     rng = np.random.default_rng(seed)
-    for k in range(ctl.capacity):
+    for k in range(ctl.capacity if count is None else count):
         ctl.open(
             GoalInput(
                 direction_rad=float(rng.uniform(-np.pi, np.pi)),
