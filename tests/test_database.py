@@ -14,6 +14,7 @@ from racon.database import registry
 from racon.database.build import BuildConfig, SourceSpec, build_database, load_config
 from racon.database.clipdb import ClipDatabase, DatabaseError
 from racon.database.features import LOCOMOTION_V1
+from racon.motion import quat
 
 runner = CliRunner()
 
@@ -39,6 +40,25 @@ def test_default_cartwheel_and_zombie_exist(name):
     s = _inspect(name)
     assert s["clips"] > 100 and s["clip_frames"] == 15
     assert "left/right mirrored copies" in s["derived_by_project"]
+
+
+def test_landed_cartwheels_are_the_cartwheel_motions_that_end_upright():
+    """cartwheel_landed (max_end_tilt_deg: 30) keeps exactly the cartwheel set's motions whose
+    last frame is within 30 degrees of upright, and names the others per source."""
+    full, landed = registry.load("cartwheel"), registry.load("cartwheel_landed")
+    names = [m["name"] for m in full.manifest["motions"]]
+    last = full.qpos[full.motion_start + full.motion_length - 1, 3:7]
+    end_tilt = quat.tilt_from_upright_deg(last)
+    expected = [n for n, t in zip(names, end_tilt, strict=True) if t <= 30.0]
+    assert [m["name"] for m in landed.manifest["motions"]] == expected
+    assert 0 < len(expected) < len(names)
+    left_out = [n for s in landed.manifest["sources"] for n in s.get("left_out_ending_tilted", [])]
+    # The mirrored copies are made after the selection, so only originals are listed.
+    assert sorted(left_out) == sorted(
+        n for n in names if n not in expected and not n.endswith("_mirrored")
+    )
+    ends = landed.qpos[landed.motion_start + landed.motion_length - 1, 3:7]
+    assert quat.tilt_from_upright_deg(ends).max() <= 30.0
 
 
 def test_database_round_trips_and_keys_match_recomputed_frames(tmp_path):
@@ -82,7 +102,7 @@ def test_other_format_version_is_refused(tmp_path):
 
 
 @pytest.mark.shared_data
-@pytest.mark.parametrize("name", ["locomotion", "cartwheel", "zombie"])
+@pytest.mark.parametrize("name", ["locomotion", "cartwheel", "zombie", "cartwheel_landed"])
 def test_committed_default_is_what_its_config_builds(mocap, name):
     """data/databases must be what the code and the config make of the sources today (until
     session 16 the cartwheel and zombie folders were left from an earlier pipeline)."""

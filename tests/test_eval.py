@@ -7,6 +7,7 @@ import pytest
 
 from racon.eval import metrics
 from racon.eval.courses import speed_steps
+from racon.motion import quat
 from racon.rl.checkpoint import PolicyLoadError, load_policy
 
 
@@ -83,7 +84,7 @@ def test_tilt_is_measured_from_upright_and_peaks_only_while_alive():
     # Standing, rolled a quarter turn about the forward axis, upside down.
     half = np.sqrt(0.5)
     quats = np.array([[1.0, 0, 0, 0], [half, half, 0, 0], [0.0, 1, 0, 0]])
-    np.testing.assert_allclose(metrics.tilt_from_upright_deg(quats), [0.0, 90.0, 180.0], atol=1e-6)
+    np.testing.assert_allclose(quat.tilt_from_upright_deg(quats), [0.0, 90.0, 180.0], atol=1e-6)
     tilt = np.array([[5.0, 10.0, 20.0], [30.0, 170.0, 40.0], [90.0, 175.0, 60.0]])
     alive = np.array([[True, True, True], [True, False, True], [True, False, False]])
     # Episode 1's 170 and 175 came after its fall; episode 2 is not counted.

@@ -14,6 +14,7 @@ from racon import __version__
 from racon.database.clipdb import FORMAT, FORMAT_VERSION, ClipDatabase, DatabaseError
 from racon.database.features import LOCOMOTION_V1, clip_keys
 from racon.database.sources import IMPORTERS, LICENCES, guess_format, resolve_root
+from racon.motion import quat
 from racon.motion.mirror import mirror_motion
 from racon.motion.motion import DEFAULT_FPS, Motion
 from racon.motion.pipeline import pose_to_motions
@@ -41,6 +42,13 @@ class BuildConfig(BaseModel):
     clip_frames: int = Field(CLIP_FRAMES, ge=2)
     fps: float = DEFAULT_FPS
     mirror: bool = Field(True, description="add left/right mirrored copies (derived data)")
+    max_end_tilt_deg: float | None = Field(
+        None,
+        gt=0,
+        le=180,
+        description="leave out motions whose last frame's pelvis tilts further than this from "
+        "upright (none: keep all)",
+    )
     sources: list[SourceSpec]
 
 
@@ -102,18 +110,33 @@ def build_database(
     sources = []
     for spec, path in track(jobs, len(jobs), f"importing {config.name}"):
         imported = import_file(path, spec, config.fps)
-        motions.extend(imported)
-        sources.append(
-            {
-                "file": _portable(path, spec),
-                "format": spec.format or guess_format(path),
-                "licence": spec.licence,
-                "motions": len(imported),
-            }
-        )
+        upright = [ends_upright(m, config.max_end_tilt_deg) for m in imported]
+        kept = [m for m, keep in zip(imported, upright, strict=True) if keep]
+        motions.extend(kept)
+        source = {
+            "file": _portable(path, spec),
+            "format": spec.format or guess_format(path),
+            "licence": spec.licence,
+            "motions": len(kept),
+        }
+        if len(kept) < len(imported):
+            left_out = [m.name for m, keep in zip(imported, upright, strict=True) if not keep]
+            source["left_out_ending_tilted"] = left_out
+        sources.append(source)
     if config.mirror:
         motions += [mirror_motion(m) for m in track(list(motions), len(motions), "mirroring")]
     return assemble(config, motions, sources, config_path)
+
+
+def ends_upright(motion: Motion, max_tilt_deg: float | None) -> bool:
+    """Whether the motion's last pelvis tilt from upright is within ``max_tilt_deg``.
+
+    A reference that runs out mid-roll (a cartwheel whose hand-stand was cut as a capture
+    glitch) leaves the character upside down with nothing to follow but a retrieval from
+    there; leaving such motions out keeps every reference ending on its feet."""
+    if max_tilt_deg is None:
+        return True
+    return float(quat.tilt_from_upright_deg(motion.root_quat[-1])) <= max_tilt_deg
 
 
 def _portable(path: Path, spec: SourceSpec) -> str:

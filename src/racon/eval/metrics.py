@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from racon.env.observations import local_up
-
 
 def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray) -> float:
     """MVE: mean norm of the horizontal velocity error (m/s) over the steps where ``alive``.
@@ -116,12 +114,6 @@ def goal_changes_before(
             }
         )
     return out
-
-
-def tilt_from_upright_deg(root_quat: np.ndarray) -> np.ndarray:
-    """(...) degrees between the pelvis's up axis and the world's, for wxyz root rotations
-    (..., 4): 0 standing, 90 on its side, 180 upside down."""
-    return np.degrees(np.arccos(np.clip(local_up(root_quat)[..., 2], -1.0, 1.0)))
 
 
 def median_peak_tilt(tilt: np.ndarray, alive: np.ndarray, counted: np.ndarray) -> float | None:

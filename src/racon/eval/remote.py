@@ -26,9 +26,9 @@ import numpy as np
 from racon.api.controller_client import ControllerClient, goal_request
 from racon.api.v1 import controller_pb2 as pb
 from racon.env.observations import discriminator_state
-from racon.eval import metrics
 from racon.eval.courses import Course
 from racon.eval.run import Recording
+from racon.motion.quat import tilt_from_upright_deg
 from racon.sim.humanoid import ROOT_QPOS, layout
 
 
@@ -149,7 +149,7 @@ def recording(
         actual=qvel[:, :, :2].copy(),
         reference=np.full((steps, count, 2), np.nan),
         states=states.astype(np.float32),
-        tilt_deg=metrics.tilt_from_upright_deg(qpos[..., 3:ROOT_QPOS]),
+        tilt_deg=tilt_from_upright_deg(qpos[..., 3:ROOT_QPOS]),
         qpos=qpos.astype(np.float32),
         ref_qpos=ref_qpos.astype(np.float32),
         alive=alive,

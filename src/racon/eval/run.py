@@ -14,6 +14,7 @@ from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.eval import encoder as motion_encoder
 from racon.eval import metrics, motion_stats
 from racon.eval.courses import Course, segments
+from racon.motion.quat import tilt_from_upright_deg
 from racon.retrieval.retriever import LocalRetriever
 from racon.rl.checkpoint import Policy
 from racon.sim.humanoid import ROOT_QPOS
@@ -103,7 +104,7 @@ def run_course(
         rec.commanded[t] = env.goals.velocity
         rec.actual[t] = sim.qvel[:, :2]
         rec.states[t] = discriminator_state(sim.qpos, sim.qvel, sim.body_pos)
-        rec.tilt_deg[t] = metrics.tilt_from_upright_deg(sim.qpos[:, 3:ROOT_QPOS])
+        rec.tilt_deg[t] = tilt_from_upright_deg(sim.qpos[:, 3:ROOT_QPOS])
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
         env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
@@ -297,7 +298,7 @@ def score(
         for f in falls
     ]
     dist = distribution_metrics(rec, course, dbs, encoder_path, seed)
-    ref_tilt = metrics.tilt_from_upright_deg(rec.ref_qpos[..., 3:ROOT_QPOS])
+    ref_tilt = tilt_from_upright_deg(rec.ref_qpos[..., 3:ROOT_QPOS])
     for seg, (_, lo, hi) in zip(dist["segments"], segments(course.database), strict=True):
         at_start = rec.alive[lo]
         falls = fell & (rec.fell_at >= lo) & (rec.fell_at < hi)

@@ -70,6 +70,14 @@ def yaw(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
 
 
+def tilt_from_upright_deg(q: np.ndarray) -> np.ndarray:
+    """(...) degrees between the body's up axis and the world's, for wxyz quaternions
+    (..., 4): 0 standing, 90 on its side, 180 upside down."""
+    x, y = q[..., 1], q[..., 2]
+    # The rotated +Z axis's height is 1 - 2(x² + y²).
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
 def from_yaw(angle: np.ndarray) -> np.ndarray:
     """wxyz quaternions of rotations by ``angle`` about +Z."""
     half = 0.5 * np.asarray(angle)
