@@ -179,19 +179,21 @@ def test_pd_targets_sit_on_the_weighted_reference(env):
 
 
 def test_a_database_can_have_its_own_pd_reference_weight(env):
-    """With pd_reference_weight_by_database naming cartwheel, its characters' targets sit
-    on the reference's pose and the others' halfway; switching a character's database
-    switches its weight."""
+    """With pd_reference_weight_by_database naming cartwheel, the targets of characters
+    following a cartwheel reference sit on its pose and the others' halfway, whatever
+    database their goal names."""
     from racon.sim.humanoid import ROOT_QPOS, layout
 
     lay = layout()
-    saved, saved_db = env.cfg, env.db_index.copy()
+    saved, saved_db, saved_frame = env.cfg, env.db_index.copy(), env.ref_frame.copy()
     try:
         env.cfg = dataclasses.replace(
             saved, pd_reference_weight=0.5, pd_reference_weight_by_database={"cartwheel": 1.0}
         )
         for databases in ([0, 1] * 4, [1, 0] * 4):
-            env.db_index[:] = databases
+            # References 20 frames into each database; the goals name the other one.
+            env.ref_frame[:] = env.table.offsets[databases] + 20
+            env.db_index[:] = 1 - np.array(databases)
             ref_next = env.table.qpos[env.ref_frame + 1, ROOT_QPOS:]
             weight = np.where(np.array(databases) == 1, 1.0, 0.5)[:, None]
             np.testing.assert_allclose(
@@ -204,7 +206,7 @@ def test_a_database_can_have_its_own_pd_reference_weight(env):
                 np.clip(weight[some] * ref_next[some], lay.lower, lay.upper),
             )
     finally:
-        env.cfg, env.db_index[:] = saved, saved_db
+        env.cfg, env.db_index[:], env.ref_frame[:] = saved, saved_db, saved_frame
     assert np.abs(ref_next).max() > 0.1  # the two weights gave different targets
 
 
@@ -273,13 +275,15 @@ def test_the_tilt_gap_ignores_heading():
 
 
 def test_leaving_the_reference_ends_episodes_of_the_databases_named(env):
-    """With max_ref_tilt_gap_deg_by_database naming cartwheel, its characters' episodes end
-    when their pelvis tilts further from the reference's than allowed: terminal like a
-    fall, counted apart from falls; locomotion's characters are not held to it."""
+    """With max_ref_tilt_gap_deg_by_database naming cartwheel, the episodes of characters
+    following its references end when their pelvis tilts further from the reference's than
+    allowed: terminal like a fall, counted apart from falls; characters following
+    locomotion's references are not held to it."""
     saved, saved_db = env.cfg, env.db_index.copy()
     try:
         env.cfg = dataclasses.replace(saved, max_ref_tilt_gap_deg_by_database={"cartwheel": 30.0})
         env.db_index[:] = [0, 1] * 4
+        env.ref_frame[:] = env.table.offsets[[0, 1] * 4] + 20
         upright = np.tile([0.0, 0.0, 0.9, 1.0, 0.0, 0.0, 0.0], (8, 1))
         rolled = upright.copy()
         rolled[:, 3:7] = [np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0]  # 45 degrees
@@ -475,5 +479,46 @@ def test_a_database_on_the_fixed_retriever_ignores_the_policys_retrieval_actions
         assert locomotion == [True] * 7
         # Clip ends also force a retrieval; cartwheel clips are longer than 7 steps.
         assert cartwheel == [True, False, False, True, False, False, True]
+    finally:
+        e.close()
+
+
+def test_leaving_a_fixed_retriever_database_plays_its_reference_out_first():
+    """A character switched from cartwheel (on the fixed retriever) to locomotion keeps its
+    cartwheel reference until the fixed retriever would have retrieved, although the policy
+    asks for a retrieval at every step; then it retrieves from locomotion with the policy's
+    weights, and follows the policy's flag from there on."""
+    dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
+    retriever = LocalRetriever()
+    for name, d in dbs.items():
+        retriever.register(name, d)
+    cfg = EnvConfig(
+        num_envs=2,
+        databases=("locomotion", "cartwheel"),
+        database_probs=(0.0, 1.0),
+        threads=1,
+        retrieval_interval=3,
+        fixed_retrieval_databases=("cartwheel",),
+    )
+    cfg.goals.interval_s = (100.0, 100.0)
+    e = RaconEnv(cfg, dbs, retriever, seed=1)
+    try:
+        asked = np.full((2, 24), 0.7)
+        e.retrieve(asked, np.ones(2))  # the episode start: both on cartwheel references
+        e.step(np.zeros((2, 28)))
+        assert (e.table.database_of(e.ref_frame) == 1).all()
+        e.db_index[:] = 0  # both switch to locomotion
+        pattern, followed = [], []
+        for _ in range(6):
+            e.retrieve(asked, np.ones(2))
+            pattern.append(bool(e.retrieved[0]))
+            followed.append(int(e.table.database_of(e.ref_frame[0])))
+            e.step(np.zeros((2, 28)))
+        # As on cartwheel, the next retrieval comes retrieval_interval + 1 steps after the
+        # start's; from then on the policy's flag rules.
+        assert pattern == [False, False, False, True, True, True]
+        assert followed == [1, 1, 1, 0, 0, 0]
+        assert (e.table.database_of(e.ref_frame) == 0).all()
+        np.testing.assert_allclose(e.last_weights[0], np.exp(0.7), rtol=1e-6)
     finally:
         e.close()

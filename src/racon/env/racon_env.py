@@ -377,8 +377,13 @@ class RaconEnv:
                 np.clip(weight_actions, -self.cfg.max_weight_log, self.cfg.max_weight_log)
             )
             fixed = self._fixed_retrieval()
-            if fixed.any():
-                want[fixed] = self.since_retrieval[fixed] >= self.cfg.retrieval_interval
+            # A character switched away from such a database while following one of its
+            # references plays that reference out first, as it would have there: a
+            # retrieval from another database mid-roll left upside-down characters with
+            # a walking clip to follow (docs/training.md, session 24).
+            timed = fixed | self._fixed_retrieval(self.table.database_of(self.ref_frame))
+            if timed.any():
+                want[timed] = self.since_retrieval[timed] >= self.cfg.retrieval_interval
                 weights[fixed] = weight_vector(FIXED_RETRIEVAL_WEIGHTS)
         else:
             want = self.since_retrieval >= self.cfg.retrieval_interval
@@ -412,13 +417,14 @@ class RaconEnv:
             return np.zeros(self.n, dtype=bool)
         return ~self._fixed_retrieval()
 
-    def _fixed_retrieval(self) -> np.ndarray:
-        """(N,) the characters whose database is retrieved with the fixed retriever."""
+    def _fixed_retrieval(self, db_index: np.ndarray | None = None) -> np.ndarray:
+        """(N,) the characters whose database (``db_index``, by default the one their goal
+        names) is retrieved with the fixed retriever."""
         names = self.cfg.fixed_retrieval_databases
         if not names:
             return np.zeros(self.n, dtype=bool)
         chosen = [d for d, name in enumerate(self.table.names) if name in names]
-        return np.isin(self.db_index, chosen)
+        return np.isin(self.db_index if db_index is None else db_index, chosen)
 
     # --- control half-step ----------------------------------------------------------
 
@@ -459,10 +465,13 @@ class RaconEnv:
 
     def _per_character(self, by_database: dict, default: float) -> np.ndarray:
         """(N,) each character's value of a per-database setting (``default`` for databases
-        it does not name), by its current database."""
+        it does not name), by the database of the reference it follows."""
+        # By the reference's database, not the goal's: after a switch the old reference plays
+        # on until the next retrieval, and a cartwheel's settings belong to its references
+        # (by the goal's, characters switched back mid-roll fell: docs/training.md, session 24).
         # From the table's names at each call: the controller adds databases while serving.
         per_database = np.array([by_database.get(name, default) for name in self.table.names])
-        return per_database[self.db_index]
+        return per_database[self.table.database_of(self.ref_frame)]
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim
