@@ -381,7 +381,7 @@ class RaconEnv:
             # references plays that reference out first, as it would have there: a
             # retrieval from another database mid-roll left upside-down characters with
             # a walking clip to follow (docs/training.md, session 24).
-            timed = fixed | self._fixed_retrieval(self.table.database_of(self.ref_frame))
+            timed = fixed | self._fixed_retrieval(of_reference=True)
             if timed.any():
                 want[timed] = self.since_retrieval[timed] >= self.cfg.retrieval_interval
                 weights[fixed] = weight_vector(FIXED_RETRIEVAL_WEIGHTS)
@@ -417,14 +417,16 @@ class RaconEnv:
             return np.zeros(self.n, dtype=bool)
         return ~self._fixed_retrieval()
 
-    def _fixed_retrieval(self, db_index: np.ndarray | None = None) -> np.ndarray:
-        """(N,) the characters whose database (``db_index``, by default the one their goal
-        names) is retrieved with the fixed retriever."""
+    def _fixed_retrieval(self, of_reference: bool = False) -> np.ndarray:
+        """(N,) the characters whose database (the one their goal names, or with
+        ``of_reference`` the one of the reference they follow) is retrieved with the fixed
+        retriever."""
         names = self.cfg.fixed_retrieval_databases
         if not names:
             return np.zeros(self.n, dtype=bool)
         chosen = [d for d, name in enumerate(self.table.names) if name in names]
-        return np.isin(self.db_index if db_index is None else db_index, chosen)
+        db = self.table.database_of(self.ref_frame) if of_reference else self.db_index
+        return np.isin(db, chosen)
 
     # --- control half-step ----------------------------------------------------------
 
