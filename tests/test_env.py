@@ -443,24 +443,32 @@ def test_a_minimum_interval_holds_back_the_retrieval_flag():
         e.close()
 
 
-def test_a_database_on_the_fixed_retriever_ignores_the_policys_retrieval_actions():
-    """With fixed_retrieval_databases naming cartwheel, characters on it retrieve with the
-    hand-set weights every retrieval_interval + 1 steps; the others follow the policy's
-    flag and weights."""
+def _cartwheel_on_the_fixed_retriever(
+    num_envs: int, cartwheel_share: float, interval: int
+) -> RaconEnv:
+    """Locomotion and cartwheel, cartwheel on the fixed retriever every ``interval`` + 1
+    steps, and no goal changes (so no database switches but the test's own)."""
     dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
     retriever = LocalRetriever()
     for name, d in dbs.items():
         retriever.register(name, d)
     cfg = EnvConfig(
-        num_envs=4,
+        num_envs=num_envs,
         databases=("locomotion", "cartwheel"),
-        database_probs=(0.5, 0.5),
+        database_probs=(1.0 - cartwheel_share, cartwheel_share),
         threads=1,
-        retrieval_interval=2,
+        retrieval_interval=interval,
         fixed_retrieval_databases=("cartwheel",),
     )
-    cfg.goals.interval_s = (100.0, 100.0)  # no goal changes, so no database switches
-    e = RaconEnv(cfg, dbs, retriever, seed=1)
+    cfg.goals.interval_s = (100.0, 100.0)
+    return RaconEnv(cfg, dbs, retriever, seed=1)
+
+
+def test_a_database_on_the_fixed_retriever_ignores_the_policys_retrieval_actions():
+    """With fixed_retrieval_databases naming cartwheel, characters on it retrieve with the
+    hand-set weights every retrieval_interval + 1 steps; the others follow the policy's
+    flag and weights."""
+    e = _cartwheel_on_the_fixed_retriever(num_envs=4, cartwheel_share=0.5, interval=2)
     try:
         e.db_index[:] = [0, 1, 0, 1]
         asked = np.full((4, 24), 0.7)  # the policy's log-weights, and a flag at every step
@@ -488,20 +496,7 @@ def test_leaving_a_fixed_retriever_database_plays_its_reference_out_first():
     cartwheel reference until the fixed retriever would have retrieved, although the policy
     asks for a retrieval at every step; then it retrieves from locomotion with the policy's
     weights, and follows the policy's flag from there on."""
-    dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}
-    retriever = LocalRetriever()
-    for name, d in dbs.items():
-        retriever.register(name, d)
-    cfg = EnvConfig(
-        num_envs=2,
-        databases=("locomotion", "cartwheel"),
-        database_probs=(0.0, 1.0),
-        threads=1,
-        retrieval_interval=3,
-        fixed_retrieval_databases=("cartwheel",),
-    )
-    cfg.goals.interval_s = (100.0, 100.0)
-    e = RaconEnv(cfg, dbs, retriever, seed=1)
+    e = _cartwheel_on_the_fixed_retriever(num_envs=2, cartwheel_share=1.0, interval=3)
     try:
         asked = np.full((2, 24), 0.7)
         e.retrieve(asked, np.ones(2))  # the episode start: both on cartwheel references
