@@ -154,6 +154,15 @@ def test_bad_file_fails_the_build_and_writes_nothing(mocap, tmp_path):
     assert not (out / "mixed").exists()
 
 
+def test_invalid_config_is_a_clear_error_and_builds_nothing(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nmax_end_tilt_deg: -5\nsources: []\n")
+    result = CliRunner().invoke(app, ["db", "build", str(bad), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2
+    assert "invalid database config" in result.output and "max_end_tilt_deg" in result.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_missing_pattern_is_a_clear_error(tmp_path):
     config = BuildConfig(name="empty", sources=[SourceSpec(root=str(tmp_path), include=["*.bvh"])])
     with pytest.raises(DatabaseError, match="matches no file"):

@@ -71,14 +71,18 @@ def db_build(
     ] = False,
 ) -> None:
     """Build databases from configs or from motion files."""
-    configs = []
+    config_paths = []
     if defaults:
-        configs += [
-            (load_config(p), str(p.relative_to(CONFIG_DIR.parents[1])))
+        config_paths += [
+            (p, str(p.relative_to(CONFIG_DIR.parents[1])))
             for p in sorted(CONFIG_DIR.glob("*.yaml"))
         ]
     files = [p for p in inputs or [] if p.suffix not in (".yaml", ".yml")]
-    configs += [(load_config(p), str(p)) for p in inputs or [] if p.suffix in (".yaml", ".yml")]
+    config_paths += [(p, str(p)) for p in inputs or [] if p.suffix in (".yaml", ".yml")]
+    try:
+        configs = [(load_config(p), shown) for p, shown in config_paths]
+    except DatabaseError as exc:  # an unreadable or invalid config: nothing is built
+        raise _fail(str(exc)) from exc
     if files:
         if not name:
             raise _fail("building from motion files needs --name")
