@@ -73,6 +73,30 @@ def test_gae_by_hand():
     assert fall[2, 0] == pytest.approx(1 - 0.5)  # no bootstrap after a fall
 
 
+def test_gae_with_a_discount_per_step_treats_each_character_by_its_own():
+    rng = np.random.default_rng(0)
+    rewards, values, next_values = (rng.normal(size=(6, 2)) for _ in range(3))
+    terminal = np.zeros((6, 2))
+    done = np.zeros((6, 2))
+    done[3, 1] = 1.0  # a time-out
+    terminal[2, 0] = done[2, 0] = 1.0  # a fall
+    gamma = np.array([[0.5, 0.9]] * 6)
+    adv, ret = gae(rewards, values, next_values, terminal, done, gamma, 0.95)
+    for n, g in enumerate((0.5, 0.9)):
+        col = slice(n, n + 1)
+        alone = gae(
+            rewards[:, col],
+            values[:, col],
+            next_values[:, col],
+            terminal[:, col],
+            done[:, col],
+            g,
+            0.95,
+        )
+        np.testing.assert_allclose(adv[:, col], alone[0])
+        np.testing.assert_allclose(ret[:, col], alone[1])
+
+
 def test_values_bootstrap_from_the_next_steps_own_state_within_an_episode():
     # Three steps of two characters, one number per state: 10 t + n, and 100 + that for the
     # final observations (taken before the next step's retrieval and goal change).
@@ -209,6 +233,17 @@ def test_training_with_scaled_values_keeps_the_statistics_in_its_checkpoint(tmp_
     with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
         for critic in ("ctrl_critic", "retr_critic"):
             assert f.get_tensor(f"{critic}.value_norm.count").item() == pytest.approx(128, abs=1)
+    # So do they when some databases get a discount of their own, and not when it stays.
+    per_database = ["--set", "gamma=0.9", "--set", "gamma_by_database={cartwheel: 0.99}"]
+    for iterations, rollouts in ((5, 1), (6, 2)):
+        result = CliRunner().invoke(
+            app, [*args, "--resume", "--set", f"iterations={iterations}", *per_database]
+        )
+        assert result.exit_code == 0, result.output
+        with safe_open(str(tmp_path / "last.safetensors"), framework="pt") as f:
+            for critic in ("ctrl_critic", "retr_critic"):
+                count = f.get_tensor(f"{critic}.value_norm.count").item()
+                assert count == pytest.approx(rollouts * 128, abs=1)
 
 
 def test_training_smoke_run_and_resume(tmp_path):
@@ -368,6 +403,47 @@ def test_a_bad_pd_reference_weight_by_database_is_a_clear_error(tmp_path, value,
     result = CliRunner().invoke(app, [*args, "--set", setting])
     said = " ".join(result.output.split())  # the console wraps long lines
     assert result.exit_code == 2 and message in said, result.output
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("{cartweel: 0.99}", "names databases not trained on: cartweel"),
+        ("{cartwheel: 1.5}", "discounts must lie between 0 and 1, not 1.5"),
+        ("[0.99]", "gamma_by_database must be a table of name: value, not [0.99]"),
+    ],
+)
+def test_a_bad_gamma_by_database_is_a_clear_error(tmp_path, value, message):
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(tmp_path)]
+    result = CliRunner().invoke(app, [*args, "--set", f"gamma_by_database={value}"])
+    said = " ".join(result.output.split())  # the console wraps long lines
+    assert result.exit_code == 2 and message in said, result.output
+
+
+def test_each_step_is_discounted_by_its_references_database(tmp_path, monkeypatch):
+    import racon.rl.train as train_module
+
+    discounts = []
+    real_gae = train_module.gae
+
+    def recording(rewards, values, next_values, terminal, done, gamma, lam):
+        discounts.append(gamma)
+        return real_gae(rewards, values, next_values, terminal, done, gamma, lam)
+
+    monkeypatch.setattr(train_module, "gae", recording)
+    cfg = load_train_config("configs/train/smoke.yaml", ["gamma_by_database={cartwheel: 0.99}"])
+    trainer = Trainer(cfg, tmp_path)
+    try:
+        roll = trainer.collect()
+        trainer.learn(roll, 0.0, 0.0)
+        cartwheel = roll["fake_db"] == trainer.env.table.names.index("cartwheel")
+    finally:
+        trainer.env.close()
+    assert 0 < cartwheel.mean() < 1  # half the characters start on cartwheel
+    expected = np.where(cartwheel, 0.99, cfg.gamma).astype(np.float32)
+    assert len(discounts) == 2  # the controller's and the retrieval policy's advantages
+    for gamma in discounts:
+        np.testing.assert_array_equal(gamma, expected)
 
 
 def test_leaving_the_reference_ends_training_episodes_and_stays_out_of_the_checkpoint(tmp_path):

@@ -168,6 +168,14 @@ def fallen(
     )
 
 
+def by_database_values(
+    by_database: dict[str, float], default: float, names: list[str], database: np.ndarray
+) -> np.ndarray:
+    """A per-database setting's value for each entry of ``database`` (indices into
+    ``names``), ``default`` for databases ``by_database`` does not name."""
+    return np.array([by_database.get(name, default) for name in names])[database]
+
+
 class FrameTable:
     """The frames of the training databases concatenated, with per-database offsets."""
 
@@ -472,8 +480,9 @@ class RaconEnv:
         # on until the next retrieval, and a cartwheel's settings belong to its references
         # (by the goal's, characters switched back mid-roll fell: docs/training.md, session 24).
         # From the table's names at each call: the controller adds databases while serving.
-        per_database = np.array([by_database.get(name, default) for name in self.table.names])
-        return per_database[self.table.database_of(self.ref_frame)]
+        return by_database_values(
+            by_database, default, self.table.names, self.table.database_of(self.ref_frame)
+        )
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim

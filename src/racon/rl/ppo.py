@@ -14,10 +14,13 @@ def gae(
     next_values: np.ndarray,
     terminal: np.ndarray,
     done: np.ndarray,
-    gamma: float,
+    gamma: float | np.ndarray,
     lam: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Generalised advantage estimation over (T, N) arrays.
+
+    ``gamma`` is one discount, or a (T, N) array of each step's own
+    (``TrainConfig.gamma_by_database``).
 
     ``next_values[t]`` is V(s_t+1) of the state reached (before any reset), ``terminal`` marks
     falls (no bootstrap), ``done`` marks any episode end (the trace stops there; time-outs
@@ -26,9 +29,11 @@ def gae(
     steps = rewards.shape[0]
     adv = np.zeros_like(rewards)
     last = np.zeros(rewards.shape[1], dtype=rewards.dtype)
+    discount = np.broadcast_to(np.asarray(gamma, dtype=rewards.dtype), rewards.shape)
     for t in reversed(range(steps)):
-        delta = rewards[t] + gamma * next_values[t] * (1.0 - terminal[t]) - values[t]
-        last = delta + gamma * lam * (1.0 - done[t]) * last
+        g = discount[t]
+        delta = rewards[t] + g * next_values[t] * (1.0 - terminal[t]) - values[t]
+        last = delta + g * lam * (1.0 - done[t]) * last
         adv[t] = last
     return adv, adv + values
 

@@ -26,7 +26,7 @@ from racon.database import registry
 from racon.database.features import LOCOMOTION_V1
 from racon.env.goals import GoalConfig
 from racon.env.observations import DISC_STATE_DIM
-from racon.env.racon_env import EnvConfig, RaconEnv
+from racon.env.racon_env import EnvConfig, RaconEnv, by_database_values
 from racon.retrieval.retriever import local_retriever
 from racon.rl.averaging import update_average
 from racon.rl.discriminator import discriminator_loss, prior_reward, widen_inputs
@@ -84,6 +84,11 @@ class TrainConfig:
     iterations: int = 2000
     max_wall_s: float | None = None  # stop once training time, summed over resumes, reaches it
     gamma: float = 0.97
+    # Discounts of their own for the steps that play some databases' references (by the
+    # reference's database, as env's per-database settings): a cartwheel's landing pays
+    # 2-3 s after the roll starts, which γ = 0.97 weighs by 0.16 or less, while locomotion
+    # trained at 0.97 runs better than at 0.99 (docs/training.md, sessions 5, 22 and 25).
+    gamma_by_database: dict = field(default_factory=dict)
     lam: float = 0.95
     policy_hidden: list = field(default_factory=lambda: [512, 256])
     critic_hidden: list = field(default_factory=lambda: [512, 256])
@@ -111,15 +116,19 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"{name} must be positive (or null), not {value}")
-        for name in (
-            "fixed_retrieval_databases",
-            "pd_reference_weight_by_database",
-            "max_ref_tilt_gap_deg_by_database",
+        for gamma in [self.gamma, *self.gamma_by_database.values()]:
+            if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0 < gamma < 1:
+                raise ValueError(f"discounts must lie between 0 and 1, not {gamma!r}")
+        for name, names in (
+            ("env.fixed_retrieval_databases", self.env.fixed_retrieval_databases),
+            ("env.pd_reference_weight_by_database", self.env.pd_reference_weight_by_database),
+            ("env.max_ref_tilt_gap_deg_by_database", self.env.max_ref_tilt_gap_deg_by_database),
+            ("gamma_by_database", self.gamma_by_database),
         ):
-            untrained = set(getattr(self.env, name)) - set(self.env.databases)
+            untrained = set(names) - set(self.env.databases)
             if untrained:
                 raise ValueError(
-                    f"env.{name} names databases not trained on: {', '.join(sorted(untrained))}"
+                    f"{name} names databases not trained on: {', '.join(sorted(untrained))}"
                     f" (env.databases: {', '.join(self.env.databases)})"
                 )
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
@@ -349,13 +358,17 @@ class Trainer:
         scale (session 10's γ = 0.99 branch: critic loss 0.2 -> 14). Their counts restart,
         so the next batch of returns replaces mean and variance; the critics keep their
         weights, and until that batch values are read on the old scale."""
-        before = trained.get("gamma")
-        if before is None or float(before) == self.cfg.gamma:
+        before = (trained.get("gamma"), trained.get("gamma_by_database", {}))
+        if before[0] is None or before == (self.cfg.gamma, self.cfg.gamma_by_database):
             return
         for critic in (self.ctrl_critic, self.retr_critic):
             if critic.value_norm is not None:
                 critic.value_norm.count.zero_()
-        log.info("gamma %s -> %s: value statistics restart", before, self.cfg.gamma)
+        log.info(
+            "gamma %s -> %s: value statistics restart",
+            before,
+            (self.cfg.gamma, self.cfg.gamma_by_database),
+        )
 
     def progress(self) -> float:
         """How far the run is, 0 to 1: by iterations, or by training time if that ends it first."""
@@ -442,6 +455,11 @@ class Trainer:
                     flat(roll["retr_acted"]),
                 )
             )
+        gamma = cfg.gamma
+        if cfg.gamma_by_database:
+            gamma = by_database_values(
+                cfg.gamma_by_database, cfg.gamma, self.env.table.names, roll["fake_db"]
+            ).astype(np.float32)
         for label, policy, critic, opt, ok, ak, lk, fk, reward, acted in parts:
             with torch.no_grad():
                 values = critic(flat(roll[ok])).numpy().reshape(T, N)
@@ -453,7 +471,7 @@ class Trainer:
                 next_values,
                 roll["fell"].astype(np.float32),
                 roll["done"].astype(np.float32),
-                cfg.gamma,
+                gamma,
                 cfg.lam,
             )
             # How well the critic predicted this rollout's returns, before it is fitted to them,
