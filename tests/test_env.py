@@ -70,6 +70,46 @@ def test_heading_frame_and_tilt_match_the_quaternion_definitions():
     )
 
 
+def test_the_reference_observation_is_the_stitched_reference_seen_from_the_character():
+    """The observation composes the stitch's turn with the character's heading: the same
+    numbers as stitching the clip frame in world coordinates and looking at it from the
+    character's heading frame."""
+    from racon.env import observations as obs
+    from racon.motion import quat
+    from racon.retrieval.stitch import alignment, apply_qpos, apply_qvel
+
+    rng = np.random.default_rng(3)
+    n, bodies = 16, 15
+
+    def poses():
+        qpos = rng.normal(size=(n, 35))
+        qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=1, keepdims=True)
+        return qpos
+
+    qpos, clip_qpos, clip_first = poses(), poses(), poses()
+    clip_qvel, clip_body = rng.normal(size=(n, 34)), rng.normal(size=(n, bodies, 3))
+    align = alignment(clip_first[:, :3], clip_first[:, 3:7], qpos[:, :3], qpos[:, 3:7])
+    world_qpos = apply_qpos(align, clip_qpos[:, None])[:, 0]
+    world_qvel = apply_qvel(align, clip_qvel[:, None])[:, 0]
+    world_body = align.points(clip_body, frames_axis=1)
+    root_quat = qpos[:, 3:7]
+    expected = np.concatenate(
+        [
+            world_qpos[:, 7:],
+            world_qpos[:, 2:3],
+            obs.local_up(world_qpos[:, 3:7]),
+            obs.in_heading_frame(root_quat, world_body - qpos[:, None, :3]).reshape(n, -1),
+            obs.in_heading_frame(root_quat, world_qvel[:, :3]),
+        ],
+        axis=1,
+    )
+    observed = obs.reference(
+        qpos, clip_qpos, clip_qvel, clip_body, quat.yaw(align.rotation), align.source, align.target
+    )
+    assert observed.shape == (n, obs.REFERENCE_DIM)
+    np.testing.assert_allclose(observed, expected, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def env():
     dbs = {n: registry.load(n) for n in ("locomotion", "cartwheel")}

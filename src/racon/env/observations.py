@@ -54,18 +54,35 @@ def character(qpos: np.ndarray, qvel: np.ndarray, body_pos: np.ndarray) -> np.nd
 
 
 def reference(
-    qpos: np.ndarray, ref_qpos: np.ndarray, ref_qvel: np.ndarray, ref_body_pos: np.ndarray
+    qpos: np.ndarray,
+    clip_qpos: np.ndarray,
+    clip_qvel: np.ndarray,
+    clip_body_pos: np.ndarray,
+    delta_yaw: np.ndarray,
+    source: np.ndarray,
+    target: np.ndarray,
 ) -> np.ndarray:
-    """(N, 80): the reference pose, and where its bodies are relative to the character."""
-    root_pos, root_quat = qpos[:, :3], qpos[:, 3:ROOT_QPOS]
-    rel = in_heading_frame(root_quat, ref_body_pos - root_pos[:, None])
+    """(N, 80): the reference pose, and where its bodies are relative to the character.
+
+    The reference is a clip frame (``clip_*``, as stored) under its stitch: turned by
+    ``delta_yaw`` about +Z around ``source`` and put at ``target`` (``stitch.Alignment``;
+    both on the floor). The stitch's turn and the turn into the character's heading frame
+    compose into one, so the frame is never stitched in world coordinates: that took
+    two rotations of every body more, in the step's hot loop. The root's height, tilt and
+    joint angles are the clip's own, as a turn about +Z leaves them.
+    """
+    root_pos = qpos[:, :3]
+    heading = quat.yaw(qpos[:, 3:ROOT_QPOS])
+    turn = delta_yaw - heading
+    offset = quat.rotate_z(-heading, target - root_pos)  # the stitch's target, seen from the root
+    rel = quat.rotate_z(turn[:, None], clip_body_pos - source[:, None]) + offset[:, None]
     return np.concatenate(
         [
-            ref_qpos[:, ROOT_QPOS:],
-            ref_qpos[:, 2:3],
-            local_up(ref_qpos[:, 3:ROOT_QPOS]),
+            clip_qpos[:, ROOT_QPOS:],
+            clip_qpos[:, 2:3],
+            local_up(clip_qpos[:, 3:ROOT_QPOS]),
             rel.reshape(rel.shape[0], -1),
-            in_heading_frame(root_quat, ref_qvel[:, :3]),
+            quat.rotate_z(turn, clip_qvel[:, :3]),
         ],
         axis=1,
     )

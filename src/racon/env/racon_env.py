@@ -442,8 +442,16 @@ class RaconEnv:
         """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
         qpos = self.sim.qpos[idx]
         if self.cfg.reference_in_control:
-            ref_qpos, ref_qvel, ref_body = self.reference_state(1, idx)
-            ref = obs.reference(qpos, ref_qpos, ref_qvel, ref_body)
+            frames, t = self.ref_frame[idx] + 1, self.table
+            ref = obs.reference(
+                qpos,
+                t.qpos[frames],
+                t.qvel[frames],
+                t.body_pos[frames],
+                quat.yaw(self.ref_rot[idx]),
+                self.ref_source[idx],
+                self.ref_target[idx],
+            )
         else:
             ref = np.zeros((qpos.shape[0], obs.REFERENCE_DIM))  # same width, one network code
         return np.concatenate(

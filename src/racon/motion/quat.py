@@ -60,7 +60,12 @@ def rotate_z(angle: np.ndarray, v: np.ndarray) -> np.ndarray:
     does many of these: headings and stitches)."""
     c, s = np.cos(angle), np.sin(angle)
     x, y = v[..., 0], v[..., 1]
-    return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(v[..., 2], x.shape)], axis=-1)
+    # Written into one output: np.stack's broadcast and copy were a sixth of the call.
+    out = np.empty((*np.broadcast_shapes(x.shape, c.shape), 3), dtype=np.result_type(v, c))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    out[..., 2] = v[..., 2]
+    return out
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
