@@ -1,7 +1,7 @@
 """Benchmark: batched simulation with policy inference against raw MuJoCo stepping.
 
 Character control steps per second (4 physics substeps each, 256 characters, 2 MuJoCo
-threads, the training config's [512, 256] MLPs, one torch thread) of
+threads, the training config's [512, 256] MLPs, two torch threads as in training) of
 1. raw ``mujoco.rollout`` stepping of the same states with the same PD targets,
 2. simulation with policy inference (control observation, controller MLP, PD targets,
    ``BatchSim.step``), the ratio 2 / 1 has a target of 0.7,

@@ -544,7 +544,9 @@ def _bench_sim(
     slots: Annotated[int, typer.Option(help="characters")] = 256,
     rounds: Annotated[int, typer.Option(help="alternating rounds")] = 6,
     steps: Annotated[int, typer.Option(help="control steps per round")] = 60,
-    torch_threads: Annotated[int, typer.Option(min=1, help="policy inference threads")] = 1,
+    # Two, as training steps its environments (TrainConfig.torch_threads): ahead of one in
+    # six pairs of runs of 2026-12-22, by 3.5 points of the ratio (docs/controller.md).
+    torch_threads: Annotated[int, typer.Option(min=1, help="policy inference threads")] = 2,
     out: Annotated[Path, typer.Option(help="JSON summary")] = RESULTS / "sim_throughput.json",
 ) -> None:
     """Simulation with policy inference as a ratio to raw MuJoCo stepping (same run)."""

@@ -146,7 +146,7 @@ def bench_sim(
     rounds: int = 6,
     steps: int = 60,
     threads: int = 2,
-    torch_threads: int = 1,
+    torch_threads: int = 2,
     databases: tuple[str, ...] = ("locomotion", "cartwheel"),
     hidden: tuple[int, ...] = (512, 256),
 ) -> dict:
