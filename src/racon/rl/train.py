@@ -87,7 +87,7 @@ class TrainConfig:
     # Discounts of their own for the steps that play some databases' references (by the
     # reference's database, as env's per-database settings): a cartwheel's landing pays
     # 2-3 s after the roll starts, which γ = 0.97 weighs by 0.16 or less, while locomotion
-    # trained at 0.97 runs better than at 0.99 (docs/training.md, sessions 5, 22 and 25).
+    # is trained at 0.97 (at 0.99 it fell more: docs/training.md, sessions 5, 22 and 25).
     gamma_by_database: dict = field(default_factory=dict)
     lam: float = 0.95
     policy_hidden: list = field(default_factory=lambda: [512, 256])
