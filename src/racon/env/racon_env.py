@@ -442,15 +442,15 @@ class RaconEnv:
         """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
         qpos = self.sim.qpos[idx]
         if self.cfg.reference_in_control:
-            frames, t = self.ref_frame[idx] + 1, self.table
+            frames, t, align = self.ref_frame[idx] + 1, self.table, self._alignment(idx)
             ref = obs.reference(
                 qpos,
                 t.qpos[frames],
                 t.qvel[frames],
                 t.body_pos[frames],
-                quat.yaw(self.ref_rot[idx]),
-                self.ref_source[idx],
-                self.ref_target[idx],
+                align.delta_yaw,
+                align.source,
+                align.target,
             )
         else:
             ref = np.zeros((qpos.shape[0], obs.REFERENCE_DIM))  # same width, one network code
