@@ -470,6 +470,7 @@ def test_a_rollout_does_not_bootstrap_where_a_character_left_its_reference():
     from racon.env.observations import CONTROL_OBS_DIM
     from racon.env.racon_env import EnvConfig, RaconEnv
     from racon.retrieval.retriever import local_retriever
+    from racon.rl.experts import Controllers
     from racon.rl.networks import GaussianPolicy, RetrievalPolicy
     from racon.rl.rollout import collect_rollout
 
@@ -484,7 +485,9 @@ def test_a_rollout_does_not_bootstrap_where_a_character_left_its_reference():
     try:
         ctrl = GaussianPolicy(CONTROL_OBS_DIM, 28, [16], -1.0)
         retr = RetrievalPolicy(RETRIEVAL_OBS_DIM, 24, [16], -1.0)
-        roll = collect_rollout(env, ctrl, retr, horizon=6, learnable_retriever=True)
+        roll = collect_rollout(
+            env, Controllers([ctrl], []), retr, horizon=6, learnable_retriever=True
+        )
     finally:
         env.close()
     assert roll["reasons"]["left_reference"] > 0
@@ -684,3 +687,22 @@ def test_the_package_lets_openmp_threads_sleep_unless_the_user_chose():
     env["OMP_WAIT_POLICY"] = "ACTIVE"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.stdout.strip() == "ACTIVE", out.stderr
+
+
+def test_a_metric_that_appears_later_widens_the_csv_and_keeps_the_earlier_rows(tmp_path):
+    from racon.rl.train import MetricsLog
+
+    log = MetricsLog(tmp_path)
+    log.write(1, 10, 0.5, {"a": 1.0})
+    log.write(2, 20, 1.0, {"a": 2.0, "b": 3.0})
+    log.write(3, 30, 1.5, {"b": 4.0})
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert [(r["iteration"], r["a"], r["b"]) for r in rows] == [
+        ("1", "1.0", ""),
+        ("2", "2.0", "3.0"),
+        ("3", "", "4.0"),
+    ]
+    # A resumed log reads the wider header.
+    MetricsLog(tmp_path).write(4, 40, 2.0, {"a": 5.0, "b": 6.0})
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert (rows[-1]["a"], rows[-1]["b"]) == ("5.0", "6.0")

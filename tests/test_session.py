@@ -303,7 +303,9 @@ def test_physics_mode_steps_and_queries_for_the_characters_with_a_session_only(
         physics = _Recording(sim._runner, rollout=lambda model, datas, state, *_: len(state))
         monkeypatch.setattr(sim, "_runner", physics)
         policies = _Recording(
-            policy, control_actions=len, retrieval_actions=lambda obs, rng: len(obs)
+            policy,
+            control_actions=lambda obs, databases: len(obs),
+            retrieval_actions=lambda obs, rng: len(obs),
         )
         controller.policy = policies
         for _ in range(10):

@@ -14,6 +14,7 @@ from racon.api import generate
 from racon.api.v1 import trainer_pb2 as pb
 from racon.distributed.codec import (
     BOOL_KEYS,
+    INDEX_KEYS,
     RolloutSpec,
     decode_rollout,
     encode_policy,
@@ -49,7 +50,7 @@ def fake_rollout(spec: RolloutSpec = SPEC, n: int = 3, seed: int = 0) -> dict:
             roll[key] = rng.random(shape) < 0.2
         elif key in ("goal", "goal_retrieved") or key.startswith("ref_"):
             roll[key] = rng.random(shape)
-        elif key == "fake_db":
+        elif key in INDEX_KEYS:
             roll[key] = rng.integers(0, spec.databases, shape)
         else:
             roll[key] = rng.standard_normal(shape).astype(np.float32)

@@ -67,6 +67,7 @@ def serve(
     metrics_port: Annotated[int | None, typer.Option(help="Prometheus /metrics port")] = None,
 ) -> None:
     """Own the learner and serve rollout workers until the config's iterations are reached."""
+    from racon.distributed.learner import check_distributed
     from racon.distributed.server import TrainerProcess
     from racon.distributed.settings import TrainerSettings
     from racon.rl.train import load_train_config
@@ -92,6 +93,7 @@ def serve(
         raise _fail(f"invalid settings: {exc}") from exc
     try:
         cfg = load_train_config(config, overrides or [])
+        check_distributed(cfg)
     except (OSError, ValueError, TypeError) as exc:
         raise _fail(str(exc)) from exc
     setup_logging(settings.log_level)

@@ -34,7 +34,8 @@ from racon.env.observations import DISC_STATE_DIM
 from racon.rl.rollout import REASONS, REF_TERMS, STEP_KEYS
 
 BOOL_KEYS = ("fell", "done", "retrieved", "retr_acted")
-INDEX_KEYS = ("fake_db",)  # a training database's index, 0 <= i < RolloutSpec.databases
+# Training databases' indices, 0 <= i < RolloutSpec.databases.
+INDEX_KEYS = ("fake_db", "reference_db")
 TERM_KEYS = ("goal", "goal_retrieved", *REF_TERMS)  # reward terms, float64 as the env makes them
 META_KEYS = ("episode_lengths", *(f"reasons_{k}" for k in REASONS))
 POLICY_MODULES = ("ctrl", "retr")

@@ -30,8 +30,16 @@ def build_policies(cfg: TrainConfig, obs_r: int, obs_c: int, act_c: int):
     return control_policy(cfg, obs_c, act_c), retrieval_policy(cfg, obs_r)
 
 
+def check_distributed(cfg: TrainConfig) -> None:
+    """Refuse what the distributed trainer cannot run, before anything starts."""
+    if cfg.controller_experts:
+        # Workers receive one controller's weights (codec.POLICY_MODULES).
+        raise ValueError("controller_experts is not supported by the distributed trainer")
+
+
 class Learner:
     def __init__(self, cfg: TrainConfig, run_dir: Path | None = None, resume: bool = False):
+        check_distributed(cfg)
         small = dataclasses.replace(
             cfg, env=dataclasses.replace(cfg.env, num_envs=LEARNER_ENVS, threads=1)
         )

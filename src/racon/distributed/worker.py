@@ -30,6 +30,7 @@ from racon.distributed.errors import BadRollout, TrainerUnavailable, UnknownWork
 from racon.distributed.learner import build_policies
 from racon.retrieval.retriever import local_retriever
 from racon.rl import train as rl_train
+from racon.rl.experts import Controllers
 from racon.rl.rollout import collect_rollout
 
 log = logging.getLogger(__name__)
@@ -193,7 +194,11 @@ class RolloutWorker:
             raise RuntimeError(f"task for v{answer.version} came without its weights")
         t = time.perf_counter()
         roll = collect_rollout(
-            self.env, self.ctrl, self.retr, self.cfg.horizon, self.cfg.env.learnable_retriever
+            self.env,
+            Controllers([self.ctrl], []),
+            self.retr,
+            self.cfg.horizon,
+            self.cfg.env.learnable_retriever,
         )
         collect_s = time.perf_counter() - t
         payload = encode_rollout(roll)

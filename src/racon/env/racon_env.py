@@ -433,7 +433,7 @@ class RaconEnv:
         if not names:
             return np.zeros(self.n, dtype=bool)
         chosen = [d for d, name in enumerate(self.table.names) if name in names]
-        db = self.table.database_of(self.ref_frame) if of_reference else self.db_index
+        db = self.reference_databases() if of_reference else self.db_index
         return np.isin(db, chosen)
 
     # --- control half-step ----------------------------------------------------------
@@ -488,9 +488,16 @@ class RaconEnv:
         # on until the next retrieval, and a cartwheel's settings belong to its references
         # (by the goal's, characters switched back mid-roll fell: docs/training.md, session 24).
         # From the table's names at each call: the controller adds databases while serving.
-        return by_database_values(
-            by_database, default, self.table.names, self.table.database_of(self.ref_frame)
-        )
+        names = self.table.names
+        return by_database_values(by_database, default, names, self.reference_databases())
+
+    def reference_databases(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        """(N,) the database (index into ``table.names``) of the reference each follows."""
+        return self.table.database_of(self.ref_frame[idx])
+
+    def reference_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        """(N,) the name of the database of the reference each character follows."""
+        return np.asarray(self.table.names)[self.reference_databases(idx)]
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim

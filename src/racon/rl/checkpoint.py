@@ -27,6 +27,7 @@ from safetensors.torch import load_file
 
 from racon.database.features import LOCOMOTION_V1
 from racon.env.observations import CONTROL_OBS_DIM, RETRIEVAL_OBS_DIM
+from racon.rl.experts import Controllers
 from racon.rl.networks import GaussianPolicy, RetrievalPolicy
 from racon.rl.rollout import ACTION_CLIP
 from racon.sim.humanoid import layout
@@ -76,6 +77,8 @@ class Policy:
     generation: int = 0  # set by the holder when it starts serving
     # How far training had got: iteration, samples, wall_s (from the metadata; empty if absent).
     trained: dict = field(default_factory=dict)
+    # Controllers of their own for some databases' references (TrainConfig.controller_experts).
+    experts: dict[str, GaussianPolicy] = field(default_factory=dict)
 
     @torch.inference_mode()
     def retrieval_actions(
@@ -91,10 +94,19 @@ class Policy:
         return log_w.numpy(), (p > 0.5) if flag == "mode" else (rng.random(len(p)) < p)
 
     @torch.inference_mode()
-    def control_actions(self, obs: np.ndarray) -> np.ndarray:
-        """PD residual actions (N, 28): the Gaussian mean, clipped like the trainer's."""
+    def control_actions(self, obs: np.ndarray, databases: np.ndarray | None = None) -> np.ndarray:
+        """PD residual actions (N, 28): the Gaussian mean, clipped like the trainer's.
+        ``databases`` (N,) names the database of each character's reference, which picks
+        its controller when the policy has experts (required then)."""
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        return np.clip(self.ctrl.mean(self.ctrl.norm(x)).numpy(), -ACTION_CLIP, ACTION_CLIP)
+        if not self.experts:
+            mean = self.ctrl.mean(self.ctrl.norm(x))
+        elif databases is None:
+            raise ValueError(f"{self.version} has a controller per database: name each one")
+        else:
+            controllers = Controllers([self.ctrl, *self.experts.values()], list(self.experts))
+            mean = controllers.mean(x, controllers.experts(np.asarray(databases)))
+        return np.clip(mean.numpy(), -ACTION_CLIP, ACTION_CLIP)
 
 
 def _module_state(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
@@ -137,14 +149,22 @@ def load_policy(
         retr = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, retr_hidden, log_std + 0.5)
         ctrl.load_state_dict(_module_state(tensors, "ctrl"), strict=True)
         retr.load_state_dict(_module_state(tensors, "retr"), strict=True)
+        experts = {}
+        for name in cfg.get("controller_experts", []):
+            experts[str(name)] = GaussianPolicy(control_dim, num_actuators, hidden, log_std)
+            experts[str(name)].load_state_dict(_module_state(tensors, f"ctrl@{name}"), strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyLoadError(f"{path}: does not fit this controller ({exc})") from exc
-    for name, mod in (("ctrl", ctrl), ("retr", retr)):
+    for name, mod in (
+        ("ctrl", ctrl),
+        ("retr", retr),
+        *((f"ctrl@{n}", e) for n, e in experts.items()),
+    ):
         for key, value in mod.state_dict().items():
             if value.is_floating_point() and not torch.isfinite(value).all():
                 raise PolicyLoadError(f"{path}: {name}.{key} holds NaN or infinite values")
-    ctrl.eval()
-    retr.eval()
+    for mod in (ctrl, retr, *experts.values()):
+        mod.eval()
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
     version = f"{cfg.get('name', path.parent.name)}@{meta.get('iteration', '?')}:{digest}"
     settings = {k: env[k] for k in ENV_FIELDS if k in env}
@@ -155,6 +175,7 @@ def load_policy(
         path=str(path),
         env_settings=settings,
         trained=_training_progress(meta),
+        experts=experts,
     )
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from racon.env.racon_env import RaconEnv
+from racon.rl.experts import Controllers
 
 REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc", "ref_pose", "ref_vel")
 STEP_KEYS = (
@@ -25,6 +26,7 @@ STEP_KEYS = (
     "done",
     "fake",
     "fake_db",
+    "reference_db",
     "goal",
     "goal_retrieved",
     *REF_TERMS,
@@ -38,8 +40,12 @@ ACTION_CLIP = 3.0
 
 
 @torch.no_grad()
-def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever: bool) -> dict:
-    """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons."""
+def collect_rollout(
+    env: RaconEnv, ctrl: Controllers, retr, horizon: int, learnable_retriever: bool
+) -> dict:
+    """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons.
+    ``reference_db`` is the database of the reference each control step followed, which picks
+    the controller that acted."""
     buf: dict[str, list] = {k: [] for k in STEP_KEYS}
     ended: list[int] = []
     reasons = dict.fromkeys(REASONS, 0)
@@ -50,9 +56,10 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
         retr_acted = env.retrieval_policy_acts()
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
         obs_c = env.control_observation()
-        dist = ctrl.distribution(torch.from_numpy(obs_c))
-        act_c = dist.sample()
-        logp_c = dist.log_prob(act_c).sum(-1)
+        ref_db = env.reference_databases()
+        act_c, logp_c = ctrl.sample(
+            torch.from_numpy(obs_c), ctrl.experts(np.asarray(env.table.names)[ref_db])
+        )
         res = env.step(np.clip(act_c.numpy(), -ACTION_CLIP, ACTION_CLIP))
         step = {
             "obs_r": obs_r,
@@ -67,6 +74,7 @@ def collect_rollout(env: RaconEnv, ctrl, retr, horizon: int, learnable_retriever
             "done": res.done,
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
+            "reference_db": ref_db,
             "retrieved": res.retrieved,
             "retr_acted": retr_acted,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},

@@ -30,6 +30,7 @@ from racon.env.racon_env import EnvConfig, RaconEnv, by_database_values
 from racon.retrieval.retriever import local_retriever
 from racon.rl.averaging import update_average
 from racon.rl.discriminator import discriminator_loss, prior_reward, widen_inputs
+from racon.rl.experts import Controllers, groups, routed
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
 from racon.rl.rollout import REF_TERMS, bootstrap_states, collect_rollout
@@ -96,6 +97,10 @@ class TrainConfig:
     # its PPO update runs on every sample like the controller's, so its size sets a share of
     # the iteration's time (benchmarks/train_throughput.py measures it).
     retrieval_hidden: list | None = None
+    # Databases whose references get a controller (and critic) of their own, the project's
+    # extension (racon.rl.experts): a run continued from a checkpoint without one starts it
+    # as a copy of the first controller, which then trains only on the other databases.
+    controller_experts: list = field(default_factory=list)
     init_log_std: float = -1.5
     ppo: PPOConfig = field(default_factory=PPOConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
@@ -124,6 +129,7 @@ class TrainConfig:
             ("env.pd_reference_weight_by_database", self.env.pd_reference_weight_by_database),
             ("env.max_ref_tilt_gap_deg_by_database", self.env.max_ref_tilt_gap_deg_by_database),
             ("gamma_by_database", self.gamma_by_database),
+            ("controller_experts", self.controller_experts),
         ):
             untrained = set(names) - set(self.env.databases)
             if untrained:
@@ -131,6 +137,10 @@ class TrainConfig:
                     f"{name} names databases not trained on: {', '.join(sorted(untrained))}"
                     f" (env.databases: {', '.join(self.env.databases)})"
                 )
+        if len(set(self.controller_experts)) != len(self.controller_experts):
+            raise ValueError(f"controller_experts repeats a name: {self.controller_experts}")
+        if self.controller_experts and self.ema_decay is not None:
+            raise ValueError("ema_decay averages one controller, not controller_experts")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(
                 f"ema_decay must lie between 0 and 1 (or be null), not {self.ema_decay}"
@@ -218,6 +228,11 @@ def retrieval_policy(cfg: TrainConfig, obs_dim: int) -> RetrievalPolicy:
     return RetrievalPolicy(obs_dim, LOCOMOTION_V1.width, hidden, cfg.init_log_std + 0.5)
 
 
+def discounts(gamma: float, by_database: dict, names) -> dict[str, float]:
+    """Each of ``names``' discount under ``gamma`` and ``gamma_by_database``."""
+    return {n: by_database.get(n, gamma) for n in names}
+
+
 # --- the trainer --------------------------------------------------------------------------
 
 
@@ -249,6 +264,19 @@ class Trainer:
             [*self.retr.parameters(), *self.retr_critic.parameters()], lr=cfg.ppo.lr
         )
         self.opt_disc = torch.optim.Adam(self.disc.parameters(), lr=cfg.disc.lr)
+        # Built after the rest, so the other networks draw the same initial weights as in a
+        # run without them.
+        experts = cfg.controller_experts
+        self.ctrls = [self.ctrl, *(control_policy(cfg, c_dim, env.sim.nu) for _ in experts)]
+        self.ctrl_critics = [
+            self.ctrl_critic,
+            *(Critic(c_dim, cfg.critic_hidden, scaled) for _ in experts),
+        ]
+        self.opt_ctrls = [self.opt_ctrl] + [
+            torch.optim.Adam([*p.parameters(), *c.parameters()], lr=cfg.ppo.lr)
+            for p, c in zip(self.ctrls[1:], self.ctrl_critics[1:], strict=True)
+        ]
+        self.controllers = Controllers(self.ctrls, experts)
         # The averaged policies start as copies (drawing no random numbers, so a run with
         # them is the same run as one without).
         self.averaged = (
@@ -270,16 +298,32 @@ class Trainer:
             "retr": self.retr,
             "retr_critic": self.retr_critic,
             "disc": self.disc,
+            **self._expert_modules(),
             **{f"averaged_{k}": m for k, m in self.averaged.items()},
+        }
+
+    def _expert_modules(self) -> dict[str, torch.nn.Module]:
+        """The expert controllers and critics, named ctrl@DATABASE and ctrl_critic@DATABASE."""
+        out: dict[str, torch.nn.Module] = {}
+        for name, policy, critic in zip(
+            self.cfg.controller_experts, self.ctrls[1:], self.ctrl_critics[1:], strict=True
+        ):
+            out[f"ctrl@{name}"], out[f"ctrl_critic@{name}"] = policy, critic
+        return out
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        experts = zip(self.cfg.controller_experts, self.opt_ctrls[1:], strict=True)
+        return {
+            "ctrl": self.opt_ctrl,
+            "retr": self.opt_retr,
+            "disc": self.opt_disc,
+            **{f"ctrl@{name}": opt for name, opt in experts},
         }
 
     def save(self, name: str = "last") -> Path:
         path = self._write_weights(self.run_dir / f"{name}.safetensors")
         self._write_averaged(path.name)
-        opt = {
-            k: o.state_dict()
-            for k, o in (("ctrl", self.opt_ctrl), ("retr", self.opt_retr), ("disc", self.opt_disc))
-        }
+        opt = {k: o.state_dict() for k, o in self._optimizers().items()}
         torch.save(opt, self.run_dir / f"{name}.optim.pt")
         (self.run_dir / "config.json").write_text(json.dumps(config_to_dict(self.cfg), indent=1))
         return path
@@ -326,11 +370,16 @@ class Trainer:
         from safetensors import safe_open
 
         tensors = load_file(str(path))
+        copied = []
         for m, mod in self.modules().items():
             state = {k[len(m) + 1 :]: v for k, v in tensors.items() if k.startswith(m + ".")}
             if m.startswith("averaged_") and not state:
                 # A checkpoint written without an average: start it from the loaded policy.
                 state = self.modules()[m.removeprefix("averaged_")].state_dict()
+            if "@" in m and not state:
+                # A checkpoint without this expert: it starts as a copy of the first.
+                state = self.modules()[m.partition("@")[0]].state_dict()
+                copied.append(mod)
             if m == "disc":
                 # A checkpoint trained without database conditioning, continued with it.
                 widened = state["norm.mean"].shape != mod.norm.mean.shape
@@ -339,6 +388,10 @@ class Trainer:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata()
         self._restart_value_statistics_if_gamma_changed(json.loads(meta["config"]))
+        for mod in copied:
+            # Its database's returns have their own scale: the first batch sets it.
+            if isinstance(mod, Critic) and mod.value_norm is not None:
+                mod.value_norm.count.zero_()
         self.iteration = int(meta["iteration"])
         self.samples = int(meta["samples"])
         self.wall_s = float(meta["wall_s"])
@@ -346,10 +399,10 @@ class Trainer:
         if opt_path.exists():
             # Our own file, written by save(); tensors only.
             opt = torch.load(opt_path, weights_only=True)
-            self.opt_ctrl.load_state_dict(opt["ctrl"])
-            self.opt_retr.load_state_dict(opt["retr"])
-            if not widened:  # a widened discriminator's moments start afresh
-                self.opt_disc.load_state_dict(opt["disc"])
+            for key, optimizer in self._optimizers().items():
+                # A widened discriminator's moments start afresh, as do a new expert's.
+                if key in opt and not (key == "disc" and widened):
+                    optimizer.load_state_dict(opt[key])
 
     def _restart_value_statistics_if_gamma_changed(self, trained: dict) -> None:
         """A run continued with another γ: its returns have another scale (up to three
@@ -358,17 +411,27 @@ class Trainer:
         scale (session 10's γ = 0.99 branch: critic loss 0.2 -> 14). Their counts restart,
         so the next batch of returns replaces mean and variance; the critics keep their
         weights, and until that batch values are read on the old scale."""
-        before = (trained.get("gamma"), trained.get("gamma_by_database", {}))
-        if before[0] is None or before == (self.cfg.gamma, self.cfg.gamma_by_database):
+        cfg = self.cfg
+        if trained.get("gamma") is None:
             return
-        for critic in (self.ctrl_critic, self.retr_critic):
-            if critic.value_norm is not None:
+        names = cfg.env.databases
+        before = discounts(trained["gamma"], trained.get("gamma_by_database", {}), names)
+        now = discounts(cfg.gamma, cfg.gamma_by_database, names)
+        changed = {n for n, g in now.items() if g != before[n]}
+        if not changed:
+            return
+        # Each critic restarts when a database it learns from has another discount now.
+        experts = set(cfg.controller_experts)
+        learns_from = [(self.ctrl_critic, set(names) - experts)]
+        learns_from += [
+            (c, {n}) for n, c in zip(cfg.controller_experts, self.ctrl_critics[1:], strict=True)
+        ]
+        acting = set(names) - set(cfg.env.fixed_retrieval_databases)
+        learns_from.append((self.retr_critic, acting if cfg.env.learnable_retriever else set()))
+        for critic, databases in learns_from:
+            if critic.value_norm is not None and databases & changed:
                 critic.value_norm.count.zero_()
-        log.info(
-            "gamma %s -> %s: value statistics restart",
-            before,
-            (self.cfg.gamma, self.cfg.gamma_by_database),
-        )
+        log.info("discounts of %s changed: value statistics restart", sorted(changed))
 
     def progress(self) -> float:
         """How far the run is, 0 to 1: by iterations, or by training time if that ends it first."""
@@ -379,7 +442,7 @@ class Trainer:
 
     def set_learning_rate(self) -> float:
         lr = scheduled_lr(self.cfg.ppo, self.progress())
-        for opt in (self.opt_ctrl, self.opt_retr):
+        for opt in (*self.opt_ctrls, self.opt_retr):
             for group in opt.param_groups:
                 group["lr"] = lr
         return lr
@@ -388,7 +451,11 @@ class Trainer:
 
     def collect(self) -> dict:
         return collect_rollout(
-            self.env, self.ctrl, self.retr, self.cfg.horizon, self.cfg.env.learnable_retriever
+            self.env,
+            self.controllers,
+            self.retr,
+            self.cfg.horizon,
+            self.cfg.env.learnable_retriever,
         )
 
     def iterate(self) -> dict[str, float]:
@@ -414,61 +481,47 @@ class Trainer:
         ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
         r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
-        # Observation statistics from this rollout, before the update uses them.
-        for mod, key in (
-            (self.ctrl.norm, "obs_c"),
-            (self.ctrl_critic.norm, "obs_c"),
-            (self.retr.norm, "obs_r"),
-            (self.retr_critic.norm, "obs_r"),
-        ):
-            mod.update(flat(roll[key]))
-        stats: dict[str, float] = {"ppo/lr": self.set_learning_rate()}
+        # Which controller acted at each step: the one of its reference's database.
+        experts = self.controllers.experts(np.asarray(self.env.table.names)[roll["reference_db"]])
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs
         # there would train it on noise (env.fixed_retrieval_databases).
-        parts = [
-            (
-                "ctrl",
-                self.ctrl,
-                self.ctrl_critic,
-                self.opt_ctrl,
-                "obs_c",
-                "act_c",
-                "logp_c",
-                "fin_c",
-                r_ctrl,
-                None,
-            )
-        ]
+        ctrl = self.ctrls, self.ctrl_critics, self.opt_ctrls
+        parts = [("ctrl", *ctrl, "c", r_ctrl, None, experts)]
         if cfg.env.learnable_retriever:
-            parts.append(
-                (
-                    "retr",
-                    self.retr,
-                    self.retr_critic,
-                    self.opt_retr,
-                    "obs_r",
-                    "act_r",
-                    "logp_r",
-                    "fin_r",
-                    r_retr,
-                    flat(roll["retr_acted"]),
-                )
-            )
+            retr = [self.retr], [self.retr_critic], [self.opt_retr]
+            acted = flat(roll["retr_acted"])
+            parts.append(("retr", *retr, "r", r_retr, acted, np.zeros_like(experts)))
+        # Observation statistics from this rollout, before the update uses them: each
+        # expert's from the steps it acted in.
+        for policies, critics, key, expert in (
+            (self.ctrls, self.ctrl_critics, "c", experts),
+            ([self.retr], [self.retr_critic], "r", np.zeros_like(experts)),
+        ):
+            x = flat(roll[f"obs_{key}"])
+            for k, rows in groups(expert.reshape(-1), len(policies)):
+                policies[k].norm.update(x[rows])
+                critics[k].norm.update(x[rows])
+        stats: dict[str, float] = {"ppo/lr": self.set_learning_rate()}
         gamma = cfg.gamma
         if cfg.gamma_by_database:
             gamma = by_database_values(
                 cfg.gamma_by_database, cfg.gamma, self.env.table.names, roll["fake_db"]
             ).astype(np.float32)
-        for label, policy, critic, opt, ok, ak, lk, fk, reward, acted in parts:
+        for label, policies, critics, opts, key, reward, acted, expert in parts:
+            obs_key = f"obs_{key}"
             with torch.no_grad():
-                values = critic(flat(roll[ok])).numpy().reshape(T, N)
-                after = bootstrap_states(roll[ok], roll[fk], roll["done"])
-                next_values = critic(flat(after)).numpy().reshape(T, N)
+                values = routed(critics, flat(roll[obs_key]), expert.reshape(-1))
+                # The state reached is valued by its own step's controller's critic within
+                # an episode, and by this step's at an episode's end (same reference).
+                after = bootstrap_states(roll[obs_key], roll[f"fin_{key}"], roll["done"])
+                after_expert = bootstrap_states(expert, expert, roll["done"]).reshape(-1)
+                next_values = routed(critics, flat(after), after_expert)
+            values = values.numpy().reshape(T, N)
             adv, ret = gae(
                 reward.astype(np.float32),
                 values,
-                next_values,
+                next_values.numpy().reshape(T, N),
                 roll["fell"].astype(np.float32),
                 roll["done"].astype(np.float32),
                 gamma,
@@ -479,27 +532,32 @@ class Trainer:
             stats[f"{label}/explained_var"] = explained_variance(values, ret)
             stats[f"{label}/return_mean"] = float(ret.mean())
             stats[f"{label}/return_std"] = float(ret.std())
-            # The advantages used the statistics the values were predicted with; the targets
-            # of this update are scaled with these returns included.
-            critic.update_value_scale(flat(ret))
-            if critic.value_norm is not None:
-                stats[f"{label}/value_scale"] = float(critic.value_norm.var.sqrt())
-            batch = {
-                "obs": flat(roll[ok]),
-                "obs_critic": flat(roll[ok]),
-                "actions": flat(roll[ak]).float(),
-                "logp": flat(roll[lk]).float(),
-                "adv": flat(adv),
-                "returns": flat(ret),
-            }
             stats[f"{label}/reward"] = float(reward.mean())
             if acted is not None:
                 stats[f"{label}/acted_share"] = float(acted.float().mean())
-                if not acted.any():
-                    continue
-                batch = {k: v[acted] for k, v in batch.items()}
-            for k, v in ppo_update(policy, critic, opt, batch, cfg.ppo).items():
-                stats[f"{label}/{k}"] = v
+            full = {
+                "obs": flat(roll[obs_key]),
+                "obs_critic": flat(roll[obs_key]),
+                "actions": flat(roll[f"act_{key}"]).float(),
+                "logp": flat(roll[f"logp_{key}"]).float(),
+                "adv": flat(adv),
+                "returns": flat(ret),
+            }
+            for k, rows in groups(expert.reshape(-1), len(policies)):
+                name = label if k == 0 else f"{label}@{cfg.controller_experts[k - 1]}"
+                critic = critics[k]
+                batch = {b: v[rows] for b, v in full.items()}
+                # The advantages used the statistics the values were predicted with; the
+                # targets of this update are scaled with these returns included.
+                critic.update_value_scale(batch["returns"])
+                if critic.value_norm is not None:
+                    stats[f"{name}/value_scale"] = float(critic.value_norm.var.sqrt())
+                if acted is not None:
+                    if not acted[rows].any():
+                        continue
+                    batch = {b: v[acted[rows]] for b, v in batch.items()}
+                for stat, v in ppo_update(policies[k], critic, opts[k], batch, cfg.ppo).items():
+                    stats[f"{name}/{stat}"] = v
         # Discriminator: demonstrations from the training databases against this rollout.
         if labels is None:
             self.disc.norm.update(self._real(cfg.disc.minibatch * 2))
@@ -588,6 +646,18 @@ class MetricsLog:
             self.fields = list(row)
             with self.csv_path.open("w", newline="") as f:
                 csv.writer(f).writerow(self.fields)
+        elif added := [k for k in row if k not in self.fields]:
+            # A metric that first appears now (an expert's, once its database is played):
+            # the file is rewritten with the wider header, earlier rows blank there.
+            with self.csv_path.open(newline="") as f:
+                rows = list(csv.DictReader(f))
+            self.fields += added
+            tmp = self.csv_path.with_suffix(".tmp")
+            with tmp.open("w", newline="") as f:
+                writer = csv.DictWriter(f, self.fields, restval="")
+                writer.writeheader()
+                writer.writerows(rows)
+            tmp.replace(self.csv_path)
         with self.csv_path.open("a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in self.fields])
         for k, v in stats.items():

@@ -443,7 +443,9 @@ class Controller:
         ref_qpos = np.zeros((idx.size, sim.nq))
         if mode == PHYSICS and idx.size:
             # Parked slots are not stepped: they stay in their parked state.
-            actions = policy.control_actions(env.control_observation(idx))
+            actions = policy.control_actions(
+                env.control_observation(idx), env.reference_database_names(idx)
+            )
             actions[~np.isfinite(actions).all(axis=1)] = 0.0
             sim.step(env.pd_targets(actions, idx), idx)
             env.ref_frame[idx[can_step]] += 1
