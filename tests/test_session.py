@@ -283,6 +283,37 @@ class _Recording:
         return call
 
 
+def test_a_policy_with_a_controller_per_database_acts_by_each_references_database(controller):
+    """A checkpoint trained with controller_experts: each character's PD action comes from
+    the controller of the database its reference was retrieved from."""
+    from racon.rl.networks import GaussianPolicy
+
+    policy = random_policy(controller, hidden=(32, 32))
+    expert = GaussianPolicy(controller.control_dim, controller.env.sim.nu, [32], -1.5).eval()
+    policy = dataclasses.replace(policy, experts={"zombie": expert})
+    recording = _Recording(policy, control_actions=lambda obs, databases: list(databases))
+    controller.policy = recording
+    a = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    b = controller.open(GoalInput(direction_rad=1.0, speed_mps=1.0, database="cartwheel"))
+    try:
+        result = controller.tick()
+        by_slot = sorted((s.slot, f.reference.database) for s, f in result.frames)
+        assert recording.sizes["control_actions"] == [[db for _, db in by_slot]]
+        assert {db for _, db in by_slot} == {"zombie", "cartwheel"}
+        # The actions are the expert's for the zombie character and the first's for the other.
+        obs = controller.env.control_observation(np.array([a.slot, b.slot]))
+        acted = policy.control_actions(obs, np.array(["zombie", "cartwheel"]))
+        alone = policy.control_actions(obs[1:], np.array(["cartwheel"]))
+        np.testing.assert_allclose(acted[1:], alone)
+        assert not np.allclose(
+            acted[:1], dataclasses.replace(policy, experts={}).control_actions(obs[:1])
+        )
+    finally:
+        for s in (a, b):
+            controller.close(s)
+        controller.tick()
+
+
 def test_physics_mode_steps_and_queries_for_the_characters_with_a_session_only(
     controller, monkeypatch
 ):
