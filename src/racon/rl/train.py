@@ -483,6 +483,7 @@ class Trainer:
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
         # Which controller acted at each step: the one of its reference's database.
         experts = self.controllers.experts(np.asarray(self.env.table.names)[roll["reference_db"]])
+        one_retrieval_policy = np.zeros_like(experts)
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs
         # there would train it on noise (env.fixed_retrieval_databases).
@@ -491,12 +492,12 @@ class Trainer:
         if cfg.env.learnable_retriever:
             retr = [self.retr], [self.retr_critic], [self.opt_retr]
             acted = flat(roll["retr_acted"])
-            parts.append(("retr", *retr, "r", r_retr, acted, np.zeros_like(experts)))
+            parts.append(("retr", *retr, "r", r_retr, acted, one_retrieval_policy))
         # Observation statistics from this rollout, before the update uses them: each
         # expert's from the steps it acted in.
         for policies, critics, key, expert in (
             (self.ctrls, self.ctrl_critics, "c", experts),
-            ([self.retr], [self.retr_critic], "r", np.zeros_like(experts)),
+            ([self.retr], [self.retr_critic], "r", one_retrieval_policy),
         ):
             x = flat(roll[f"obs_{key}"])
             for k, rows in groups(expert.reshape(-1), len(policies)):
