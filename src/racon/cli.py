@@ -251,6 +251,48 @@ def train(
     console.print(f"done: {trainer.samples} samples in {trainer.wall_s:.0f} s -> {trainer.run_dir}")
 
 
+@app.command("graft")
+def graft_cmd(
+    base: Annotated[Path, typer.Argument(help="checkpoint whose policies are kept")],
+    donor: Annotated[Path, typer.Argument(help="checkpoint whose controller becomes the expert")],
+    database: Annotated[
+        str, typer.Option(help="database whose references the donor's controller plays")
+    ],
+    out: Annotated[Path, typer.Option(help="where to write the grafted checkpoint")],
+    donor_from_base: Annotated[
+        bool,
+        typer.Option(
+            help="the donor was trained on from the base, so its training time already holds "
+            "the base's (else the graft counts both runs' time)"
+        ),
+    ] = False,
+) -> None:
+    """Write BASE with DONOR's controller as the expert for one database's references."""
+    from safetensors import SafetensorError, safe_open
+    from safetensors.torch import load_file, save_file
+
+    from racon.rl.graft import graft
+
+    parts = []
+    for path in (base, donor):
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+            parts.append((load_file(str(path)), meta))
+        except (SafetensorError, OSError) as exc:
+            raise _fail(f"{path}: not a readable checkpoint ({exc})") from exc
+    try:
+        tensors, meta = graft(parts[0], parts[1], database, donor_from_base)
+    except (KeyError, ValueError, json.JSONDecodeError) as exc:
+        raise _fail(f"cannot graft {donor} onto {base}: {exc}") from exc
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(out), metadata=meta)
+    console.print(
+        f"wrote {out}: {base.name} with {donor.name}'s controller for {database} "
+        f"({float(meta['wall_s']):.0f} s of training counted)"
+    )
+
+
 @app.command("eval")
 def evaluate_cmd(
     checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],

@@ -101,6 +101,11 @@ class TrainConfig:
     # extension (racon.rl.experts): a run continued from a checkpoint without one starts it
     # as a copy of the first controller, which then trains only on the other databases.
     controller_experts: list = field(default_factory=list)
+    # Policies kept as they are (by checkpoint name: ctrl, retr, ctrl@DATABASE): they act in
+    # the rollouts, but neither they, their critics nor their observation statistics change.
+    # A stage that trains one database's expert can so keep the running of the controller
+    # it started from (one run's running varies by 0.13 m/s: docs/training.md, session 26).
+    frozen: list = field(default_factory=list)
     init_log_std: float = -1.5
     ppo: PPOConfig = field(default_factory=PPOConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
@@ -139,6 +144,13 @@ class TrainConfig:
                 )
         if len(set(self.controller_experts)) != len(self.controller_experts):
             raise ValueError(f"controller_experts repeats a name: {self.controller_experts}")
+        policies = {"ctrl", "retr", *(f"ctrl@{name}" for name in self.controller_experts)}
+        unknown = set(self.frozen) - policies
+        if unknown:
+            raise ValueError(
+                f"frozen names no policy of this run: {', '.join(sorted(unknown))}"
+                f" (its policies: {', '.join(sorted(policies))})"
+            )
         if self.controller_experts and self.ema_decay is not None:
             raise ValueError("ema_decay averages one controller, not controller_experts")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
@@ -495,12 +507,14 @@ class Trainer:
             parts.append(("retr", *retr, "r", r_retr, acted, one_retrieval_policy))
         # Observation statistics from this rollout, before the update uses them: each
         # expert's from the steps it acted in.
-        for policies, critics, key, expert in (
-            (self.ctrls, self.ctrl_critics, "c", experts),
-            ([self.retr], [self.retr_critic], "r", one_retrieval_policy),
+        for label, policies, critics, key, expert in (
+            ("ctrl", self.ctrls, self.ctrl_critics, "c", experts),
+            ("retr", [self.retr], [self.retr_critic], "r", one_retrieval_policy),
         ):
             x = flat(roll[f"obs_{key}"])
             for k, rows in groups(expert.reshape(-1), len(policies)):
+                if self._policy_name(label, k) in cfg.frozen:
+                    continue
                 policies[k].norm.update(x[rows])
                 critics[k].norm.update(x[rows])
         stats: dict[str, float] = {"ppo/lr": self.set_learning_rate()}
@@ -545,7 +559,9 @@ class Trainer:
                 "returns": flat(ret),
             }
             for k, rows in groups(expert.reshape(-1), len(policies)):
-                name = label if k == 0 else f"{label}@{cfg.controller_experts[k - 1]}"
+                name = self._policy_name(label, k)
+                if name in cfg.frozen:
+                    continue
                 critic = critics[k]
                 batch = {b: v[rows] for b, v in full.items()}
                 # The advantages used the statistics the values were predicted with; the
@@ -604,6 +620,11 @@ class Trainer:
             }
         )
         return stats
+
+    def _policy_name(self, label: str, k: int) -> str:
+        """The checkpoint name of the k-th policy of ``label`` (ctrl, retr): ctrl@DATABASE
+        for the controller of the k-th expert database."""
+        return label if k == 0 else f"{label}@{self.cfg.controller_experts[k - 1]}"
 
     def _real(self, count: int, db_index: int | None = None) -> torch.Tensor:
         real = self.env.table.real_triplets(self.rng, count, db_index)
