@@ -115,7 +115,7 @@ def test_each_controller_is_updated_on_its_own_databases_steps(tmp_path, monkeyp
     try:
         roll = trainer.collect()
         trainer.learn(roll, 0.0, 0.0)
-        on_cartwheel = roll["reference_db"] == trainer.env.table.names.index("cartwheel")
+        on_cartwheel = roll["acting_db"] == trainer.env.table.names.index("cartwheel")
     finally:
         trainer.env.close()
     assert 0 < on_cartwheel.mean() < 1  # half the characters start on cartwheel
@@ -164,3 +164,129 @@ def test_what_one_controller_assumes_refuses_experts():
         load_train_config(SMOKE, ["controller_experts=[cartwheel]", "ema_decay=0.99"])
     with pytest.raises(ValueError, match="not supported by the distributed trainer"):
         check_distributed(load_train_config(SMOKE, ["controller_experts=[cartwheel]"]))
+
+
+def _train(run, start, *settings: str) -> None:
+    """The smoke config trained on from ``start`` into ``run`` with these --set values."""
+    args = ["train", SMOKE, "--run-dir", str(run), "--resume-from", str(start)]
+    for setting in settings:
+        args += ["--set", setting]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+
+
+def test_frozen_policies_act_but_do_not_change(plain_run, tmp_path):
+    """Frozen first controller and retrieval policy: they, their critics and their
+    observation statistics stay tensor for tensor, while the expert and the discriminator
+    learn from the same rollouts."""
+    settings = ["controller_experts=[cartwheel]", "frozen=[ctrl,retr]"]
+    _train(tmp_path, plain_run, "iterations=4", "ppo.normalize_value=true", *settings)
+    before, after = load_file(str(plain_run)), load_file(str(tmp_path / "last.safetensors"))
+    kept = [k for k in before if k.startswith(("ctrl.", "ctrl_critic.", "retr.", "retr_critic."))]
+    assert any(k.endswith("norm.count") for k in kept)
+    for key in kept:
+        torch.testing.assert_close(after[key], before[key], rtol=0, atol=0)
+    assert not torch.equal(after["ctrl@cartwheel.norm.count"], before["ctrl.norm.count"])
+    assert any(not torch.equal(after[k], before[k]) for k in before if k.startswith("disc."))
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+    assert float(rows[-1]["ctrl@cartwheel/value_loss"]) > 0
+    assert not rows[-1].get("ctrl/value_loss") and not rows[-1].get("retr/value_loss")
+
+
+def test_frozen_must_name_a_policy_of_the_run():
+    with pytest.raises(ValueError, match="frozen names no policy of this run: ctrl@cartwheel"):
+        load_train_config(SMOKE, ["frozen=[ctrl@cartwheel]"])
+
+
+@pytest.fixture(scope="module")
+def donor_run(plain_run, tmp_path_factory):
+    """The plain run trained on at another discount: the donor of a graft onto it."""
+    run = tmp_path_factory.mktemp("donor")
+    _train(run, plain_run, "iterations=4", "ppo.normalize_value=true", "gamma=0.99")
+    return run / "last.safetensors"
+
+
+def _graft(base, donor, out, *extra: str):
+    args = ["graft", str(base), str(donor), "--database", "cartwheel", "--out", str(out)]
+    return CliRunner().invoke(app, [*args, *extra])
+
+
+def _meta(path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        return f.metadata()
+
+
+def test_a_graft_serves_the_donors_controller_for_its_database(plain_run, donor_run, tmp_path):
+    import json
+
+    out = tmp_path / "graft.safetensors"
+    result = _graft(plain_run, donor_run, out, "--donor-from-base")
+    assert result.exit_code == 0, result.output
+    base, donor, grafted = (load_file(str(p)) for p in (plain_run, donor_run, out))
+    for key, value in grafted.items():
+        module, rest = key.split(".", 1)
+        if module.endswith("@cartwheel"):
+            expected = donor[f"{module.removesuffix('@cartwheel')}.{rest}"]
+        else:
+            expected = (donor if module == "disc" else base)[key]
+        torch.testing.assert_close(value, expected, rtol=0, atol=0)
+    assert {k.split(".")[0] for k in grafted} == {
+        "ctrl", "ctrl_critic", "retr", "retr_critic", "disc", "ctrl@cartwheel",
+        "ctrl_critic@cartwheel",
+    }  # fmt: skip
+    meta, donor_meta, base_meta = _meta(out), _meta(donor_run), _meta(plain_run)
+    cfg = json.loads(meta["config"])
+    # Walking keeps the base's discount, the grafted database the donor's.
+    assert cfg["gamma"] == 0.97 and cfg["gamma_by_database"] == {"cartwheel": 0.99}
+    assert cfg["controller_experts"] == ["cartwheel"]
+    assert meta["wall_s"] == donor_meta["wall_s"] and meta["samples"] == donor_meta["samples"]
+    assert json.loads(meta["grafted"])["base_wall_s"] == base_meta["wall_s"]
+    policy = load_policy(out)
+    assert list(policy.experts) == ["cartwheel"]
+    # Trained on with the same discounts, no critic's statistics restart.
+    run = tmp_path / "on"
+    _train(
+        run,
+        out,
+        "iterations=5",
+        "ppo.normalize_value=true",
+        "controller_experts=[cartwheel]",
+        "gamma_by_database={cartwheel: 0.99}",
+        "frozen=[ctrl,retr]",
+    )
+    after = load_file(str(run / "last.safetensors"))
+    count = "ctrl_critic@cartwheel.value_norm.count"
+    assert after[count].item() > grafted[count].item() > 0
+
+
+def test_a_graft_counts_both_runs_time_unless_the_donor_continued_the_base(
+    plain_run, donor_run, tmp_path
+):
+    out = tmp_path / "graft.safetensors"
+    assert _graft(plain_run, donor_run, out).exit_code == 0
+    summed = float(_meta(plain_run)["wall_s"]) + float(_meta(donor_run)["wall_s"])
+    assert float(_meta(out)["wall_s"]) == pytest.approx(summed, abs=1e-3)
+    # The base did not continue the donor: it trained for less time.
+    result = _graft(donor_run, plain_run, out, "--donor-from-base")
+    assert result.exit_code == 2 and "trained for less time" in " ".join(result.output.split())
+
+
+@pytest.mark.parametrize(
+    ("database", "message"),
+    [("zombie", "the donor was not trained on 'zombie'"), (None, "not a readable checkpoint")],
+)
+def test_a_graft_that_cannot_be_made_is_a_clear_error(
+    plain_run, donor_run, tmp_path, database, message
+):
+    base = plain_run
+    if database is None:
+        base = tmp_path / "broken.safetensors"
+        base.write_bytes(b"not a checkpoint")
+        database = "cartwheel"
+    out = tmp_path / "graft.safetensors"
+    args = ["graft", str(base), str(donor_run), "--database", database, "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
+    assert not out.exists()

@@ -71,6 +71,12 @@ class EnvConfig:
     # cartwheel set's rolling clips, which the learned retrieval policy does not offer
     # (docs/training.md, session 20). The policy's actions for these characters are unused.
     fixed_retrieval_databases: tuple[str, ...] = ()
+    # After a character's reference leaves one of these databases, the controller of that
+    # database keeps acting this many seconds (TrainConfig.controller_experts; one
+    # controller: no effect). A cartwheel's own controller has learned to walk out of its
+    # landing; the walking controller, handed a slow and leaning character at once, fell
+    # after 4 of 45 landings, and after 1 with a hold of 0.5-2 s (docs/training.md, session 27).
+    controller_hold_s_by_database: dict = field(default_factory=dict)
     max_weight_log: float = 3.0  # weights are exp(clip(a, -max, max))
     fall_height_m: float = 0.25
     max_ref_height_gap_m: float = 0.5
@@ -123,6 +129,15 @@ class EnvConfig:
             raise ValueError(
                 "max_ref_tilt_gap_deg_by_database must map database names to angles "
                 f"between 0 and 180 degrees, not {gaps!r}"
+            )
+        holds = self.controller_hold_s_by_database
+        if not isinstance(holds, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 60
+            for v in holds.values()
+        ):
+            raise ValueError(
+                "controller_hold_s_by_database must map database names to seconds "
+                f"between 0 and 60, not {holds!r}"
             )
         names = self.fixed_retrieval_databases
         # A bare string would match its own substrings below.
@@ -255,6 +270,9 @@ class RaconEnv:
         self.steps = np.zeros(n, dtype=np.int64)
         self.retrieved = np.zeros(n, dtype=bool)
         self.last_weights = np.ones((n, 24), dtype=np.float32)
+        # The database whose controller acts (acting_database_names), and the steps left of a hold.
+        self.acting_db = np.zeros(n, dtype=np.int64)
+        self.hold_left = np.zeros(n, dtype=np.int64)
         self._starts = self._speed_balanced_starts() if config.spawn_speed_balanced else None
         self.reset(np.arange(n))
 
@@ -304,6 +322,8 @@ class RaconEnv:
         self.set_reference(idx, frames, align)
         self.steps[idx] = 0
         self.since_retrieval[idx] = 0
+        self.acting_db[idx] = self.reference_databases(idx)
+        self.hold_left[idx] = 0
 
     def set_reference(self, idx: np.ndarray, frames: np.ndarray, align: Alignment) -> None:
         """Characters ``idx`` now follow the database frames ``frames``, moved by ``align``."""
@@ -375,6 +395,29 @@ class RaconEnv:
 
     def retrieve(self, weight_actions: np.ndarray | None, flags: np.ndarray | None) -> None:
         """Apply the retrieval action; retrieval is forced at episode starts and clip ends."""
+        before = self.reference_databases()
+        self._retrieve(weight_actions, flags)
+        self._hand_over(before)
+
+    def _hand_over(self, before: np.ndarray) -> None:
+        """After this step's retrievals: the controller of each reference's database acts,
+        except for the steps of a hold after the reference left a database that has one."""
+        now = self.reference_databases()
+        # Read from the config at each step, as the per-database settings are: serving
+        # swaps settings with the policy and registers databases while running.
+        hold_s = by_database_values(
+            self.cfg.controller_hold_s_by_database, 0.0, self.table.names, before
+        )
+        steps = np.round(hold_s * self.sim.config.control_hz).astype(np.int64)
+        left = (now != before) & (steps > 0)
+        self.hold_left[~left] -= 1
+        self.acting_db[left] = before[left]
+        self.hold_left[left] = steps[left]
+        over = (self.hold_left <= 0) | (now == self.acting_db)
+        self.acting_db[over] = now[over]
+        self.hold_left[over] = 0
+
+    def _retrieve(self, weight_actions: np.ndarray | None, flags: np.ndarray | None) -> None:
         n = self.n
         exhausted = self.ref_frame + 3 >= self.table.motion_end[self.ref_frame]
         if self.cfg.learnable_retriever and flags is not None:
@@ -389,9 +432,14 @@ class RaconEnv:
             # references plays that reference out first, as it would have there: a
             # retrieval from another database mid-roll left upside-down characters with
             # a walking clip to follow (docs/training.md, session 24).
-            timed = fixed | self._fixed_retrieval(of_reference=True)
+            playing = self._fixed_retrieval(of_reference=True)
+            timed = fixed | playing
             if timed.any():
                 want[timed] = self.since_retrieval[timed] >= self.cfg.retrieval_interval
+                # A character switched to such a database retrieves from it at once: waiting
+                # out the interval left it following a stale walking clip for up to 3 s, and
+                # the cartwheels that started so late fell 4 times as often (session 27).
+                want[fixed & ~playing] = True
                 weights[fixed] = weight_vector(FIXED_RETRIEVAL_WEIGHTS)
         else:
             want = self.since_retrieval >= self.cfg.retrieval_interval
@@ -498,6 +546,11 @@ class RaconEnv:
     def reference_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """(N,) the name of the database of the reference each character follows."""
         return np.asarray(self.table.names)[self.reference_databases(idx)]
+
+    def acting_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        """(N,) the name of the database whose controller acts for each character: its
+        reference's, or during a hold (controller_hold_s_by_database) the one it left."""
+        return np.asarray(self.table.names)[self.acting_db[idx]]
 
     def step(self, actions: np.ndarray) -> StepResult:
         sim = self.sim

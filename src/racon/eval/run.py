@@ -108,7 +108,7 @@ def run_course(
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
         env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
-        action = policy.control_actions(env.control_observation(), env.reference_database_names())
+        action = policy.control_actions(env.control_observation(), env.acting_database_names())
         ref_qpos, ref_qvel, _ = env.reference_state(1)
         rec.reference[t] = ref_qvel[:, :2]
         rec.ref_qpos[t] = ref_qpos

@@ -43,6 +43,7 @@ ENV_FIELDS = (
     "retrieval_interval",
     "min_retrieval_interval",
     "fixed_retrieval_databases",
+    "controller_hold_s_by_database",
     "max_weight_log",
     "max_turn_per_clip_rad",
     "fall_height_m",

@@ -26,7 +26,7 @@ STEP_KEYS = (
     "done",
     "fake",
     "fake_db",
-    "reference_db",
+    "acting_db",
     "goal",
     "goal_retrieved",
     *REF_TERMS,
@@ -44,8 +44,8 @@ def collect_rollout(
     env: RaconEnv, ctrl: Controllers, retr, horizon: int, learnable_retriever: bool
 ) -> dict:
     """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons.
-    ``reference_db`` is the database of the reference each control step followed, which picks
-    the controller that acted."""
+    ``acting_db`` is the database whose controller acted at each control step: its
+    reference's, or during a hold the one the reference left (``RaconEnv.acting_db``)."""
     buf: dict[str, list] = {k: [] for k in STEP_KEYS}
     ended: list[int] = []
     reasons = dict.fromkeys(REASONS, 0)
@@ -56,9 +56,9 @@ def collect_rollout(
         retr_acted = env.retrieval_policy_acts()
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
         obs_c = env.control_observation()
-        ref_db = env.reference_databases()
+        acting_db = env.acting_db.copy()
         act_c, logp_c = ctrl.sample(
-            torch.from_numpy(obs_c), ctrl.experts(np.asarray(env.table.names)[ref_db])
+            torch.from_numpy(obs_c), ctrl.experts(np.asarray(env.table.names)[acting_db])
         )
         res = env.step(np.clip(act_c.numpy(), -ACTION_CLIP, ACTION_CLIP))
         step = {
@@ -74,7 +74,7 @@ def collect_rollout(
             "done": res.done,
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
-            "reference_db": ref_db,
+            "acting_db": acting_db,
             "retrieved": res.retrieved,
             "retr_acted": retr_acted,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},

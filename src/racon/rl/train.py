@@ -493,8 +493,8 @@ class Trainer:
         ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
         r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
-        # Which controller acted at each step: the one of its reference's database.
-        experts = self.controllers.experts(np.asarray(self.env.table.names)[roll["reference_db"]])
+        # Which controller acted at each step: its reference's database's, or a held one.
+        experts = self.controllers.experts(np.asarray(self.env.table.names)[roll["acting_db"]])
         one_retrieval_policy = np.zeros_like(experts)
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs

@@ -444,7 +444,7 @@ class Controller:
         if mode == PHYSICS and idx.size:
             # Parked slots are not stepped: they stay in their parked state.
             actions = policy.control_actions(
-                env.control_observation(idx), env.reference_database_names(idx)
+                env.control_observation(idx), env.acting_database_names(idx)
             )
             actions[~np.isfinite(actions).all(axis=1)] = 0.0
             sim.step(env.pd_targets(actions, idx), idx)
