@@ -484,7 +484,7 @@ def test_a_minimum_interval_holds_back_the_retrieval_flag():
 
 
 def _cartwheel_on_the_fixed_retriever(
-    num_envs: int, cartwheel_share: float, interval: int
+    num_envs: int, cartwheel_share: float, interval: int, **settings
 ) -> RaconEnv:
     """Locomotion and cartwheel, cartwheel on the fixed retriever every ``interval`` + 1
     steps, and no goal changes (so no database switches but the test's own)."""
@@ -499,6 +499,7 @@ def _cartwheel_on_the_fixed_retriever(
         threads=1,
         retrieval_interval=interval,
         fixed_retrieval_databases=("cartwheel",),
+        **settings,
     )
     cfg.goals.interval_s = (100.0, 100.0)
     return RaconEnv(cfg, dbs, retriever, seed=1)
@@ -557,3 +558,57 @@ def test_leaving_a_fixed_retriever_database_plays_its_reference_out_first():
         np.testing.assert_allclose(e.last_weights[0], np.exp(0.7), rtol=1e-6)
     finally:
         e.close()
+
+
+def test_switching_to_a_fixed_retriever_database_retrieves_from_it_at_once():
+    """A walking character switched to cartwheel retrieves a cartwheel reference at the next
+    step, although its last retrieval was a step before and the policy asks for none; then
+    the fixed retriever's interval rules."""
+    e = _cartwheel_on_the_fixed_retriever(num_envs=2, cartwheel_share=0.0, interval=3)
+    try:
+        asked = np.full((2, 24), 0.7)
+        for _ in range(2):
+            e.retrieve(asked, np.ones(2))  # walking, retrieving at every step
+            e.step(np.zeros((2, 28)))
+        e.db_index[0] = 1  # the first switches to cartwheel
+        pattern = []
+        for _ in range(5):
+            e.retrieve(asked, np.zeros(2))
+            pattern.append(bool(e.retrieved[0]))
+            e.step(np.zeros((2, 28)))
+        assert pattern == [True, False, False, False, True]
+        assert e.reference_database_names().tolist() == ["cartwheel", "locomotion"]
+        np.testing.assert_allclose(e.last_weights[0], weight_vector(FIXED_RETRIEVAL_WEIGHTS))
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize(("hold_s", "held_steps"), [(None, 0), (0.1, 3)])
+def test_the_controller_of_a_database_left_keeps_acting_for_its_hold(hold_s, held_steps):
+    """After the reference leaves cartwheel, cartwheel's controller acts for the hold's
+    steps (0.1 s: 3 at 30 Hz), then the walking one; without a hold, at once."""
+    settings = {"controller_hold_s_by_database": {"cartwheel": hold_s}} if hold_s else {}
+    e = _cartwheel_on_the_fixed_retriever(num_envs=1, cartwheel_share=1.0, interval=2, **settings)
+    try:
+        asked = np.full((1, 24), 0.7)
+        e.retrieve(asked, np.ones(1))
+        assert e.acting_database_names().tolist() == ["cartwheel"]
+        e.step(np.zeros((1, 28)))
+        e.db_index[:] = 0  # switched to locomotion: the cartwheel reference plays out
+        references, acting = [], []
+        for _ in range(8):
+            e.retrieve(asked, np.ones(1))
+            references.append(str(e.reference_database_names()[0]))
+            acting.append(str(e.acting_database_names()[0]))
+            e.step(np.zeros((1, 28)))
+        left = references.index("locomotion")
+        assert references[:left] == ["cartwheel"] * left and left > 0
+        assert acting[: left + held_steps] == ["cartwheel"] * (left + held_steps)
+        assert acting[left + held_steps :] == ["locomotion"] * (8 - left - held_steps)
+    finally:
+        e.close()
+
+
+def test_a_bad_controller_hold_is_a_clear_error():
+    with pytest.raises(ValueError, match="controller_hold_s_by_database must map"):
+        EnvConfig(controller_hold_s_by_database={"cartwheel": -1.0})
