@@ -51,7 +51,7 @@ services:
       RACON_RETRIEVER_REDIS_URL: redis://redis:6379/0
       RACON_RETRIEVER_REDIS_PREFIX: "racon:"
       # The training databases; the zombie set is plugged in at run time (POST /databases).
-      RACON_RETRIEVER_PRELOAD: ${RACON_PRELOAD:-locomotion,cartwheel}
+      RACON_RETRIEVER_PRELOAD: ${RACON_PRELOAD:-locomotion,cartwheel_landed,cartwheel}
       RACON_RETRIEVER_ADMIN_TOKEN: ${RACON_RETRIEVER_ADMIN_TOKEN:-}
       RACON_RETRIEVER_LOG_LEVEL: INFO
       RACON_DB_PATH: /opt/racon-data/databases:/var/lib/racon/databases
@@ -86,7 +86,7 @@ services:
       # Every retriever replica: compose's DNS gives all their addresses for the name and
       # the controller balances its calls over those that report SERVING.
       RACON_CONTROLLER_RETRIEVER_ADDRESS: dns:///retriever:50051
-      RACON_CONTROLLER_DATABASES: locomotion,cartwheel,zombie
+      RACON_CONTROLLER_DATABASES: locomotion,cartwheel_landed,cartwheel,zombie
       RACON_CONTROLLER_SLOTS: "128"
       RACON_CONTROLLER_THREADS: "2"
       RACON_CONTROLLER_TORCH_THREADS: "1"

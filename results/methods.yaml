@@ -4,10 +4,10 @@ methods:
   - name: racon
     label: RACon (ours)
     role: method
-    config: configs/train/racon.yaml
+    config: configs/train/racon.yaml, then stages (models/racon/README.md)
     checkpoint: models/racon/last.safetensors
     paper: {trate: 0.44, len: 99.69}
-    note: "iteration 2,604 of the shipped config (episode starts drawn evenly over speeds), 21.3 M samples: racon_sb's weights at 1.50 h, reproduced bit for bit by racon_sbq and chosen in session 19 by a rule over all three courses; trained from scratch; it does not meet all the trained-model targets yet (docs/training.md). Evaluated with the retrieve flag drawn, as in training (session 13). The one-budget comparison uses racon_pb5d's snapshot at 5.94 M samples (iteration 724): the config the ablations and baselines share, before session 17's speed-balanced starts"
+    note: "session 27's staged model (docs/training.md): 1 h of the shipped config from scratch (its walking and retrieval, kept frozen from then on), session 24's 40 minutes on landed cartwheels from there, whose controller racon graft made the cartwheel_landed expert, and 480 s of that expert alone at the paper's learning rate (racon_gl, iteration 4,295), chosen by a rule committed before the run; 35.2 M samples, 6,481 s in all. Its cartwheels are on the cartwheel_landed set (results/eval/racon/database_switch_cartwheel_landed.json: 2 of 50 fall in the segment, 0 after switching back); on the full cartwheel set below, half fall. Evaluated with the retrieve flag drawn, as in training (session 13). The one-budget comparison uses racon_pb5d's snapshot at 5.94 M samples (iteration 724): the config the ablations and baselines share, before session 17's speed-balanced starts"
     curves: curves/racon_pb5d
   - name: fixed_retriever
     label: RACon w/o learnable retriever

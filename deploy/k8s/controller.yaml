@@ -71,7 +71,7 @@ spec:
             - name: RACON_CONTROLLER_RETRIEVER_ADDRESS
               value: dns:///retriever:50051
             - name: RACON_CONTROLLER_DATABASES
-              value: locomotion,cartwheel,zombie
+              value: locomotion,cartwheel_landed,cartwheel,zombie
             - name: RACON_CONTROLLER_SLOTS
               value: "128"
             - name: RACON_CONTROLLER_THREADS

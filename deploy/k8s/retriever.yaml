@@ -83,7 +83,7 @@ spec:
             - name: RACON_RETRIEVER_REDIS_PREFIX
               value: "racon:"
             - name: RACON_RETRIEVER_PRELOAD
-              value: locomotion,cartwheel
+              value: locomotion,cartwheel_landed,cartwheel
             - name: RACON_RETRIEVER_LOG_LEVEL
               value: INFO
             - name: RACON_RETRIEVER_ADMIN_TOKEN

@@ -23,6 +23,7 @@ import typer
 from rich.console import Console
 
 from racon.cli import app
+from racon.database import registry
 
 console = Console(stderr=True)
 
@@ -130,9 +131,9 @@ def view(
     up: Annotated[
         bool, typer.Option("--up", help="start the retriever and controller first (racon up)")
     ] = False,
-    databases: Annotated[
-        str, typer.Option(help="with --up: databases to serve")
-    ] = "locomotion,cartwheel,zombie",
+    databases: Annotated[str, typer.Option(help="with --up: databases to serve")] = ",".join(
+        registry.SERVED_DATABASES
+    ),
     checkpoint: Annotated[Path | None, typer.Option(help="with --up: a policy checkpoint")] = None,
     record: Annotated[Path | None, typer.Option(help="record every session's frames here")] = None,
     open_browser: Annotated[

@@ -23,6 +23,7 @@ import typer
 from rich.console import Console
 
 from racon.cli import app
+from racon.database import registry
 
 console = Console(stderr=True)
 REPO = Path(__file__).resolve().parents[2]
@@ -139,9 +140,9 @@ def up(
     retriever_port: Annotated[int, typer.Option(help="retriever gRPC port")] = 50051,
     retriever_http_port: Annotated[int, typer.Option(help="retriever REST port")] = 8080,
     metrics_port: Annotated[int, typer.Option(help="controller /metrics port")] = 9102,
-    databases: Annotated[
-        str, typer.Option(help="databases to serve")
-    ] = "locomotion,cartwheel,zombie",
+    databases: Annotated[str, typer.Option(help="databases to serve")] = ",".join(
+        registry.SERVED_DATABASES
+    ),
     slots: Annotated[int, typer.Option(help="controller character slots")] = 32,
     separate_retriever: Annotated[
         bool, typer.Option(help="run `racon retriever serve` as its own process when it exists")
@@ -351,7 +352,7 @@ def _course(name: str) -> list[dict]:
             {"at_s": 6, "direction_deg": 270, "speed_mps": 2.5},
             {"at_s": 9, "direction_deg": 270, "speed_mps": 0.0},
             {"at_s": 11, "direction_deg": 0, "speed_mps": 1.0, "database": "zombie"},
-            {"at_s": 15, "direction_deg": 180, "speed_mps": 1.0, "database": "cartwheel"},
+            {"at_s": 15, "direction_deg": 180, "speed_mps": 1.0, "database": "cartwheel_landed"},
             {"at_s": 19, "direction_deg": 180, "speed_mps": 1.0, "database": "locomotion"},
         ],
     }

@@ -42,6 +42,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from racon.database import registry
+
 RETRIEVER_SERVICE = "racon.v1.RetrieverService"
 CONTROLLER_SERVICE = "racon.v1.ControllerService"
 TRAINER_SERVICE = "racon.v1.TrainerService"
@@ -64,7 +66,7 @@ class ReplicaPlan:
     redis_url: str | None = None
     redis_prefix: str | None = None  # the retrievers' key prefix (None: DEFAULT_REDIS_PREFIX)
     store_dir: Path | None = None  # without Redis: their folder store (None: the default one)
-    databases: str = "locomotion,cartwheel,zombie"
+    databases: str = ",".join(registry.SERVED_DATABASES)
     slots: int = 32
     checkpoint: Path | None = None
     separate_retriever: bool = True  # False: the controller retrieves in process

@@ -12,6 +12,11 @@ from pathlib import Path
 
 from racon.database.clipdb import MANIFEST, ClipDatabase, DatabaseError
 
+# What the services serve unless told otherwise. cartwheel_landed first among the cartwheel
+# sets: the shipped model's cartwheel controller was trained on it (docs/training.md,
+# session 27); on the full cartwheel set that model falls in half the cartwheels.
+SERVED_DATABASES = ("locomotion", "cartwheel_landed", "cartwheel", "zombie")
+
 
 def repo_root() -> Path | None:
     """The checkout holding this package (src layout), if running from one."""

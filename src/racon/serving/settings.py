@@ -12,6 +12,7 @@ from typing import Annotated
 from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from racon.database import registry
 from racon.distributed.publish import DEFAULT_PREFIX
 
 
@@ -29,7 +30,7 @@ class ControllerSettings(BaseSettings):
     threads: int = Field(2, ge=1, le=64, description="MuJoCo rollout threads")
     torch_threads: int = Field(1, ge=1, le=64, description="threads for policy inference")
     databases: Annotated[list[str], NoDecode] = Field(
-        default_factory=lambda: ["locomotion", "cartwheel", "zombie"],
+        default_factory=lambda: list(registry.SERVED_DATABASES),
         description="databases to serve (names on the search path, comma-separated)",
     )
     retriever_address: str | None = Field(
