@@ -7,7 +7,7 @@ import csv
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 from typer.testing import CliRunner
 
 from racon.cli import app
@@ -275,7 +275,11 @@ def test_a_graft_counts_both_runs_time_unless_the_donor_continued_the_base(
 
 @pytest.mark.parametrize(
     ("database", "message"),
-    [("zombie", "the donor was not trained on 'zombie'"), (None, "not a readable checkpoint")],
+    [
+        ("zombie", "the donor was not trained on 'zombie'"),
+        (None, "not a readable checkpoint"),
+        ("weights only", "the base has no config, feature_layout, iteration"),
+    ],
 )
 def test_a_graft_that_cannot_be_made_is_a_clear_error(
     plain_run, donor_run, tmp_path, database, message
@@ -284,6 +288,11 @@ def test_a_graft_that_cannot_be_made_is_a_clear_error(
     if database is None:
         base = tmp_path / "broken.safetensors"
         base.write_bytes(b"not a checkpoint")
+        database = "cartwheel"
+    elif database == "weights only":
+        # Tensors without racon train's metadata.
+        base = tmp_path / "bare.safetensors"
+        save_file(load_file(str(plain_run)), str(base))
         database = "cartwheel"
     out = tmp_path / "graft.safetensors"
     args = ["graft", str(base), str(donor_run), "--database", database, "--out", str(out)]

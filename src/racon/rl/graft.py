@@ -20,6 +20,7 @@ import torch
 from racon.rl.train import discounts
 
 MOVED = ("ctrl", "ctrl_critic")
+COUNTED = ("iteration", "samples", "wall_s")
 
 
 def _module(tensors: dict[str, torch.Tensor], name: str) -> dict[str, torch.Tensor]:
@@ -36,6 +37,13 @@ def graft(
     expert of ``database``. Each is (tensors, safetensors metadata) as ``racon train``
     writes them. Raises ValueError when the two cannot be joined."""
     (base_t, base_meta), (donor_t, donor_meta) = base, donor
+    for role, meta in (("base", base_meta), ("donor", donor_meta)):
+        missing = [k for k in ("config", "feature_layout", *COUNTED) if k not in meta]
+        if missing:
+            raise ValueError(
+                f"the {role} has no {', '.join(missing)} in its metadata: "
+                "not a checkpoint written by racon train"
+            )
     base_cfg, cfg = json.loads(base_meta["config"]), json.loads(donor_meta["config"])
     if database not in cfg["env"]["databases"]:
         raise ValueError(
@@ -70,7 +78,7 @@ def graft(
     } | {database: donor_gamma[database]}
     cfg["controller_experts"] = [*experts, database]
     if donor_from_base:
-        counted = {k: donor_meta[k] for k in ("iteration", "samples", "wall_s")}
+        counted = {k: donor_meta[k] for k in COUNTED}
         if float(counted["wall_s"]) < float(base_meta["wall_s"]):
             raise ValueError("the donor trained for less time than the base it is said to continue")
     else:
@@ -90,7 +98,7 @@ def graft(
                 **{
                     f"{role}_{k}": m[k]
                     for role, m in (("base", base_meta), ("donor", donor_meta))
-                    for k in ("iteration", "samples", "wall_s")
+                    for k in COUNTED
                 },
             }
         ),
