@@ -17,14 +17,11 @@ import json
 
 import torch
 
+from racon.rl.checkpoint import _module_state
 from racon.rl.train import discounts
 
 MOVED = ("ctrl", "ctrl_critic")
 COUNTED = ("iteration", "samples", "wall_s")
-
-
-def _module(tensors: dict[str, torch.Tensor], name: str) -> dict[str, torch.Tensor]:
-    return {k: v for k, v in tensors.items() if k.split(".", 1)[0] == name}
 
 
 def graft(
@@ -63,10 +60,10 @@ def graft(
     if base_meta.get("feature_layout") != donor_meta.get("feature_layout"):
         raise ValueError("base and donor were trained with different feature layouts")
     out = {k: v for k, v in base_t.items() if k.split(".", 1)[0] != "disc"}
-    out.update(_module(donor_t, "disc"))
+    out.update({f"disc.{k}": v for k, v in _module_state(donor_t, "disc").items()})
     for name in MOVED:
-        moved = _module(donor_t, name)
-        out.update({f"{name}@{database}.{k.split('.', 1)[1]}": v for k, v in moved.items()})
+        moved = _module_state(donor_t, name)
+        out.update({f"{name}@{database}.{k}": v for k, v in moved.items()})
     # Each database is discounted as the policies that learned it were: the base's for
     # everything but the grafted database, the donor's for that one.
     names = cfg["env"]["databases"]
