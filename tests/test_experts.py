@@ -261,6 +261,13 @@ def test_a_graft_serves_the_donors_controller_for_its_database(plain_run, donor_
     assert after[count].item() > grafted[count].item() > 0
 
 
+def test_a_graft_never_overwrites_its_inputs(plain_run, donor_run):
+    before = plain_run.read_bytes()
+    result = _graft(plain_run, donor_run, plain_run)
+    assert result.exit_code == 2 and "would overwrite an input" in " ".join(result.output.split())
+    assert plain_run.read_bytes() == before
+
+
 def test_a_graft_counts_both_runs_time_unless_the_donor_continued_the_base(
     plain_run, donor_run, tmp_path
 ):

@@ -273,6 +273,8 @@ def graft_cmd(
 
     from racon.rl.graft import graft
 
+    if out.resolve() in (base.resolve(), donor.resolve()):
+        raise _fail(f"--out {out} would overwrite an input checkpoint; name a new file")
     parts = []
     for path in (base, donor):
         try:
@@ -286,7 +288,10 @@ def graft_cmd(
     except (KeyError, ValueError, json.JSONDecodeError) as exc:
         raise _fail(f"cannot graft {donor} onto {base}: {exc}") from exc
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(out), metadata=meta)
+    # Written beside and moved into place, so a failed write leaves no half file at OUT.
+    tmp = out.with_name(out.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    tmp.replace(out)
     console.print(
         f"wrote {out}: {base.name} with {donor.name}'s controller for {database} "
         f"({float(meta['wall_s']):.0f} s of training counted)"
