@@ -437,3 +437,32 @@ def test_the_report_says_when_the_paper_ranks_methods_otherwise():
     )
     rows = paper_table([racon, amp], cands, 100)
     assert rows[2] == "| RACon | 0.44 % | 54 % | 99.69 % | 70 % |"
+
+
+def test_a_start_says_how_fast_it_moved_and_how_far_the_first_goal_turns_from_it():
+    velocity = np.array([[3.0, 0.0], [0.0, 1.0], [0.05, 0.0], [1.0, 0.0]])
+    goal = np.array([[-2.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]])
+    speed, turn = metrics.start_motion(velocity, goal)
+    assert speed == pytest.approx([3.0, 1.0, 0.05, 1.0])
+    # Running forward, asked to go back: a U-turn (±180°); from +y to the diagonal: 45° right.
+    assert abs(turn[0]) == pytest.approx(180.0)
+    assert turn[1] == pytest.approx(-45.0)
+    # Standing at the start, or asked to stand: no direction to turn from or to.
+    assert np.isnan(turn[2]) and np.isnan(turn[3])
+
+
+def test_a_fall_after_the_start_alone_reports_the_start_it_followed():
+    from racon.eval.run import run_course, score
+
+    policy = load_policy("models/racon/last.safetensors")
+    course = speed_steps(4, seconds=1.0, seed=5)
+    rec, dbs = run_course(policy, course, ("locomotion",), seed=5)
+    rec.fell_at[:] = [-1, 12, -1, 20]  # as if episodes 1 and 3 fell before any goal change
+    result = score(rec, course, dbs, 5, None)
+    speed, turn = metrics.start_motion(rec.actual[0], rec.commanded[0])
+    assert [f["episode"] for f in result["falls"]] == [1, 3]
+    for fall in result["falls"]:
+        e = fall["episode"]
+        assert fall["speed_before_mps"] is None  # no goal change before it
+        assert fall["start_speed_mps"] == pytest.approx(speed[e], abs=0.005)
+        assert fall["start_turn_deg"] == pytest.approx(turn[e], abs=0.05)

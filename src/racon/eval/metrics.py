@@ -116,6 +116,22 @@ def goal_changes_before(
     return out
 
 
+def start_motion(
+    velocity: np.ndarray, goal_velocity: np.ndarray, still_mps: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """What an episode's start asks: (E,) speeds of the (E, 2) horizontal velocities it starts
+    with, and the signed turn in degrees (left positive) from that motion to the first goal's
+    direction, NaN where either moves slower than ``still_mps`` (no direction to turn from or
+    to). A start frame moving one way with a first goal the other is a U-turn at that speed."""
+    speed = np.linalg.norm(velocity, axis=1)
+    delta = np.arctan2(goal_velocity[:, 1], goal_velocity[:, 0]) - np.arctan2(
+        velocity[:, 1], velocity[:, 0]
+    )
+    turn = np.degrees((delta + np.pi) % (2 * np.pi) - np.pi)
+    moving = (speed >= still_mps) & (np.linalg.norm(goal_velocity, axis=1) >= still_mps)
+    return speed, np.where(moving, turn, np.nan)
+
+
 def median_peak_tilt(tilt: np.ndarray, alive: np.ndarray, counted: np.ndarray) -> float | None:
     """The median over the ``counted`` episodes (E,) of each one's largest tilt (T, E) over
     the steps where it is ``alive`` (T, E); None when no episode is counted."""

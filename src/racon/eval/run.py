@@ -247,6 +247,12 @@ def evaluate(
     return score(rec, course, dbs, seed, encoder_path)
 
 
+def _at_start(fall: dict, values: np.ndarray, digits: int) -> float | None:
+    """``values`` (E,) of the fall's episode, for a fall that followed the start alone."""
+    value = float(values[fall["episode"]])
+    return None if fall["speed_before_mps"] is not None or np.isnan(value) else round(value, digits)
+
+
 def _rounded(x: float | None, digits: int) -> float | None:
     return None if x is None else round(x, digits)
 
@@ -286,6 +292,9 @@ def score(
     # and which change it was.
     falls = metrics.goal_changes_before(course.speed, course.direction, rec.fell_at)
     result["falls_s_after_goal_change"] = [round(f["steps_since"] / 30.0, 2) for f in falls]
+    # A fall before any goal change follows the start: how fast the start frame moved and
+    # how far the first goal turned from it (most such falls are U-turns asked at a run).
+    start_speed, start_turn = metrics.start_motion(rec.actual[0], rec.commanded[0])
     result["falls"] = [
         {
             "episode": f["episode"],
@@ -294,6 +303,8 @@ def score(
             "speed_before_mps": _rounded(f["speed_before_mps"], 2),
             "speed_after_mps": round(f["speed_after_mps"], 2),
             "turn_deg": _rounded(f["turn_deg"], 1),
+            "start_speed_mps": _at_start(f, start_speed, 2),
+            "start_turn_deg": _at_start(f, start_turn, 1),
         }
         for f in falls
     ]
