@@ -102,6 +102,25 @@ def test_speed_steps_course_is_seeded_and_in_range():
     assert np.all(changes >= 2)  # 20 s with a change every 4-7 s
 
 
+def test_reversals_course_turns_back_at_one_speed_every_four_to_seven_seconds():
+    from racon.eval.courses import reversals
+
+    a, b = reversals(6, seconds=20, seed=2), reversals(6, seconds=20, seed=2)
+    np.testing.assert_array_equal(a.direction, b.direction)
+    assert not np.array_equal(a.direction, reversals(6, seconds=20, seed=3).direction)
+    # One speed per episode, within the range, held all course long.
+    assert np.all(a.speed == a.speed[0]) and a.speed.min() >= 1.0 and a.speed.max() <= 3.5
+    for e in range(6):
+        changes = np.flatnonzero(np.diff(a.direction[:, e]) != 0) + 1
+        assert 2 <= len(changes) <= 4  # 20 s with a reversal every 4-7 s
+        holds = np.diff([0, *changes])
+        assert holds.min() >= 4 * 30 and holds.max() <= 7 * 30
+        # Each change is a U-turn: the commanded velocity flips.
+        for t in changes:
+            before, after = a.direction[t - 1, e], a.direction[t, e]
+            assert np.cos(after - before) == pytest.approx(-1.0)
+
+
 def test_broken_checkpoint_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a checkpoint")
@@ -466,3 +485,21 @@ def test_a_fall_after_the_start_alone_reports_the_start_it_followed():
         assert fall["speed_before_mps"] is None  # no goal change before it
         assert fall["start_speed_mps"] == pytest.approx(speed[e], abs=0.005)
         assert fall["start_turn_deg"] == pytest.approx(turn[e], abs=0.05)
+
+
+def test_racon_eval_runs_the_reversals_course(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from racon.cli import app
+
+    out = tmp_path / "reversals.json"
+    args = ["eval", "models/racon/last.safetensors", "--course", "reversals"]
+    args += ["--episodes", "4", "--seconds", "5", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())
+    assert report["course"] == "reversals" and report["episodes"] == 4
+    # Each fall is counted after the start or after a reversal, never after a smaller turn.
+    assert all(f["turn_deg"] is None or abs(f["turn_deg"]) == 180.0 for f in report["falls"])

@@ -43,6 +43,26 @@ def speed_steps(
     return Course("speed_steps", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
 
 
+def reversals(episodes: int, seconds: float = 20.0, seed: int = 0, fps: float = 30.0) -> Course:
+    """A player flipping the stick: each episode runs straight at one speed in 1-3.5 m/s and
+    reverses (turns by 180°) every 4-7 s. speed_steps never asks this (its turns stay within
+    ±90°), and the start falls there are mostly such U-turns asked of a running character."""
+    speeds, hold_s = (1.0, 3.5), (4.0, 7.0)
+    rng = np.random.default_rng(seed)
+    steps = round(seconds * fps)
+    direction = np.zeros((steps, episodes))
+    speed = np.zeros((steps, episodes))
+    for e in range(episodes):
+        t, d, s = 0, rng.uniform(-np.pi, np.pi), rng.uniform(*speeds)
+        speed[:, e] = s
+        while t < steps:
+            hold = round(rng.uniform(*hold_s) * fps)
+            direction[t : t + hold, e] = d
+            d += np.pi
+            t += hold
+    return Course("reversals", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
+
+
 def database_switch(
     episodes: int,
     seconds: float = 20.0,
