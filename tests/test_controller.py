@@ -103,6 +103,23 @@ def run(coro):
     return asyncio.run(asyncio.wait_for(coro, 60))
 
 
+async def no_sessions_left(proc, timeout_s: float = 10.0) -> None:
+    """Until the shared server has no session and has freed their slots: streams an earlier
+    test cancelled end once the server sees them end, and their slots are freed at the step
+    after that (``Controller.close``), either of which a fast test can overtake."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    async with ControllerClient(target(proc)) as client:
+        while (status := await client.status()).sessions:
+            assert loop.time() < deadline, "sessions were not released"
+            await asyncio.sleep(0.02)
+        # The step in progress may have admitted its sessions before they closed: wait for
+        # one that started after.
+        while (await client.status()).tick < status.tick + 2:
+            assert loop.time() < deadline, "the controller stopped stepping"
+            await asyncio.sleep(0.02)
+
+
 def target(proc) -> str:
     return f"127.0.0.1:{proc.port}"
 
@@ -370,8 +387,8 @@ def test_bad_goals_fail_only_their_own_stream(server):
 @pytest.mark.e2e
 def test_full_controller_is_resource_exhausted_not_queued(server):
     async def main():
+        await no_sessions_left(server)
         async with ControllerClient(target(server)) as client:
-            await asyncio.sleep(0.2)  # streams of earlier tests release their slots
             streams = [Stream(client, goal_request(database="zombie")) for _ in range(6)]
             try:
                 for s in streams:
@@ -655,6 +672,7 @@ def test_drive_command_follows_a_scripted_course(server, tmp_path):
         "- {at_s: 0.5, direction_deg: 90, speed_mps: 1.0, database: cartwheel}\n"
     )
     args = ["drive", "--address", target(server), "--course", str(course), "--duration-s", "1.5"]
+    run(no_sessions_left(server))
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output.strip().splitlines()[-1])
