@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from racon.env.rewards import STILL_MPS
+
 
 def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray) -> float:
     """MVE: mean norm of the horizontal velocity error (m/s) over the steps where ``alive``.
@@ -117,7 +119,7 @@ def goal_changes_before(
 
 
 def start_motion(
-    velocity: np.ndarray, goal_velocity: np.ndarray, still_mps: float = 0.1
+    velocity: np.ndarray, goal_velocity: np.ndarray, still_mps: float = STILL_MPS
 ) -> tuple[np.ndarray, np.ndarray]:
     """What an episode's start asks: (E,) speeds of the (E, 2) horizontal velocities it starts
     with, and the signed turn in degrees (left positive) from that motion to the first goal's
