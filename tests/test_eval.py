@@ -51,6 +51,50 @@ def test_velocity_error_by_speed_separates_a_slow_top_speed_from_the_rest():
     assert [b["speed_minus_commanded_mps"] for b in bands] == pytest.approx([0.0, -1.0])
 
 
+def test_settled_speed_is_measured_only_on_the_steps_long_after_a_change():
+    # One episode asked for 3 m/s: 1 m/s while it accelerates, 2.5 m/s once settled.
+    commanded = np.zeros((4, 1, 2))
+    commanded[:, 0, 0] = 3.0
+    actual = np.zeros((4, 1, 2))
+    actual[:, 0, 0] = [1.0, 1.0, 2.5, 2.5]
+    alive = np.ones((4, 1), dtype=bool)
+    settled = np.array([[False], [False], [True], [True]])
+    (band,) = metrics.velocity_error_by_speed(commanded, actual, alive, settled=settled)
+    assert band["speed_minus_commanded_mps"] == pytest.approx(-1.25)
+    assert band["settled_steps"] == 2
+    assert band["settled_speed_minus_commanded_mps"] == pytest.approx(-0.5)
+    nothing = metrics.velocity_error_by_speed(commanded, actual, alive, settled=~alive)
+    assert nothing[0]["settled_speed_minus_commanded_mps"] is None
+    assert "settled_steps" not in metrics.velocity_error_by_speed(commanded, actual, alive)[0]
+
+
+def test_velocity_error_is_split_by_the_time_since_the_last_goal_change():
+    # Two episodes at 1 fps: episode 0 turns at step 2, episode 1 never changes its goal.
+    speed = np.ones((5, 2))
+    direction = np.zeros((5, 2))
+    direction[2:, 0] = np.pi / 2
+    changed = metrics.goal_changed(speed, direction)
+    assert changed[:, 0].tolist() == [True, False, True, False, False]
+    since = metrics.steps_since_change(changed)
+    assert since.T.tolist() == [[0, 1, 0, 1, 2], [0, 1, 2, 3, 4]]
+    commanded = np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+    actual = np.zeros((5, 2, 2))
+    actual[..., 0] = 1.0  # both run along x all along: episode 0 is off after its turn
+    alive = np.ones((5, 2), dtype=bool)
+    alive[4, 1] = False
+    windows = metrics.velocity_error_after_change(
+        commanded, actual, alive, since, fps=1.0, edges_s=(1.0, 2.0)
+    )
+    assert [(w["from_s"], w["to_s"]) for w in windows] == [(0.0, 1.0), (1.0, 2.0), (2.0, None)]
+    assert [w["share"] for w in windows] == pytest.approx([3 / 9, 3 / 9, 3 / 9])
+    off = np.sqrt(2.0)  # asked along y, running along x
+    assert [w["mve_mps"] for w in windows] == pytest.approx([off / 3, off / 3, off / 3])
+    empty = metrics.velocity_error_after_change(
+        commanded, actual, alive, since, fps=1.0, edges_s=(10.0,)
+    )
+    assert empty[1] == {"from_s": 10.0, "to_s": None, "share": 0.0, "mve_mps": None}
+
+
 def test_the_goal_change_before_a_fall_is_the_last_speed_step_or_turn():
     speed = np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0]])
     direction = np.zeros((4, 3))
@@ -100,6 +144,17 @@ def test_speed_steps_course_is_seeded_and_in_range():
     assert a.speed.min() >= 0.5 and a.speed.max() <= 3.5
     changes = (np.diff(a.speed, axis=0) != 0).sum(axis=0)
     assert np.all(changes >= 2)  # 20 s with a change every 4-7 s
+
+
+def test_speed_hold_course_spreads_one_speed_per_episode_held_straight():
+    from racon.eval.courses import speed_hold
+
+    a = speed_hold(8, seconds=10, seed=4)
+    np.testing.assert_array_equal(a.direction, speed_hold(8, seconds=10, seed=4).direction)
+    assert not np.array_equal(a.direction, speed_hold(8, seconds=10, seed=5).direction)
+    assert a.speed.shape == (300, 8)
+    np.testing.assert_allclose(a.speed[0], np.linspace(0.5, 4.0, 8))
+    assert np.all(a.speed == a.speed[0]) and np.all(a.direction == a.direction[0])
 
 
 def test_reversals_course_turns_back_at_one_speed_every_four_to_seven_seconds():
@@ -487,19 +542,39 @@ def test_a_fall_after_the_start_alone_reports_the_start_it_followed():
         assert fall["start_turn_deg"] == pytest.approx(turn[e], abs=0.05)
 
 
-def test_racon_eval_runs_the_reversals_course(tmp_path):
+def _eval_shipped(tmp_path, course: str, episodes: int, seconds: float) -> dict:
+    """``racon eval`` of the shipped model on a course, through the command line."""
     import json
 
     from typer.testing import CliRunner
 
     from racon.cli import app
 
-    out = tmp_path / "reversals.json"
-    args = ["eval", "models/racon/last.safetensors", "--course", "reversals"]
-    args += ["--episodes", "4", "--seconds", "5", "--out", str(out)]
+    out = tmp_path / f"{course}.json"
+    args = ["eval", "models/racon/last.safetensors", "--course", course]
+    args += ["--episodes", str(episodes), "--seconds", str(seconds), "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
-    assert report["course"] == "reversals" and report["episodes"] == 4
+    assert report["course"] == course and report["episodes"] == episodes
+    return report
+
+
+def test_racon_eval_runs_the_speed_hold_course_and_reports_the_settled_speed(tmp_path):
+    report = _eval_shipped(tmp_path, "speed_hold", episodes=2, seconds=4)
+    # 0.5 and 4 m/s, straight: the only change is the start, so after 3 s every alive step
+    # is settled, and the windows split the alive steps whole.
+    bands = report["mve_by_commanded_speed"]
+    assert [b["speed_mps"][0] for b in bands] == [0.5, 4.0]
+    walk = bands[0]  # a fall at 4 m/s may come before 3 s; a walk's steps settle
+    assert walk["settled_steps"] > 0 and walk["settled_speed_minus_commanded_mps"] is not None
+    assert walk["reference"]["settled_speed_minus_commanded_mps"] is not None
+    windows = report["mve_after_goal_change"]
+    assert sum(w["share"] for w in windows) == pytest.approx(1.0)
+    assert windows[-1]["from_s"] == 3.0 and windows[-1]["to_s"] is None
+
+
+def test_racon_eval_runs_the_reversals_course(tmp_path):
+    report = _eval_shipped(tmp_path, "reversals", episodes=4, seconds=5)
     # Each fall is counted after the start or after a reversal, never after a smaller turn.
     assert all(f["turn_deg"] is None or abs(f["turn_deg"]) == 180.0 for f in report["falls"])

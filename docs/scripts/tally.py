@@ -6,7 +6,9 @@ A rule for choosing a snapshot (docs/training.md) counts falls over several seed
 course; this prints those counts, so a choice can be checked from the kept JSON files. For a
 course that switches databases, it also counts the falls after the first switch: in the
 switched-to segment (cartwheel, zombie) and after switching back, out of the characters
-alive at the switch.
+alive at the switch. With ``--speeds``, a second table per folder: by band of asked speed,
+the speed the characters and their references held once settled (3 s after a goal change,
+results since session 29), and the MVE by time since the last goal change.
 """
 
 from __future__ import annotations
@@ -51,10 +53,55 @@ def row(name: str, s: dict) -> str:
     )
 
 
+def _weighted(pairs: list[tuple[float | None, int]]) -> float | None:
+    """The mean of values weighted by their counts, None values (no steps) left out."""
+    total = sum(n for v, n in pairs if v is not None)
+    return sum(v * n for v, n in pairs if v is not None) / total if total else None
+
+
+def _signed(x: float | None) -> str:
+    return "–" if x is None else f"{x:+.2f}"
+
+
+def speed_rows(results: list[dict]) -> list[str]:
+    """Markdown rows: per band of asked speed, the settled speed minus the asked one (the
+    character's, its reference's), weighted by settled steps over the seeds; then the MVE
+    per window after a goal change, weighted by each result's alive steps."""
+    bands: dict[tuple, list[dict]] = {}
+    for r in results:
+        for b in r["mve_by_commanded_speed"]:
+            bands.setdefault(tuple(b["speed_mps"]), []).append(b)
+    rows = ["| asked (m/s) | settled steps | character − asked | reference − asked |"]
+    rows.append("| --- | --- | --- | --- |")
+    for (lo, hi), bs in sorted(bands.items()):
+        n = sum(b["settled_steps"] for b in bs)
+        own = _weighted([(b["settled_speed_minus_commanded_mps"], b["settled_steps"]) for b in bs])
+        ref = _weighted(
+            [(b["reference"]["settled_speed_minus_commanded_mps"], b["settled_steps"]) for b in bs]
+        )
+        rows.append(f"| {lo:g}–{hi:g} | {n} | {_signed(own)} | {_signed(ref)} |")
+    rows += ["", "| after a goal change | share of steps | MVE (m/s) |", "| --- | --- | --- |"]
+    alive = [sum(b["steps"] for b in r["mve_by_commanded_speed"]) for r in results]
+    for i, w in enumerate(results[0]["mve_after_goal_change"]):
+        windows = [r["mve_after_goal_change"][i] for r in results]
+        share = sum(x["share"] * a for x, a in zip(windows, alive, strict=True)) / sum(alive)
+        mve = _weighted(
+            [(x["mve_mps"], round(x["share"] * a)) for x, a in zip(windows, alive, strict=True)]
+        )
+        span = (
+            f"{w['from_s']:g}–{w['to_s']:g} s" if w["to_s"] is not None else f"{w['from_s']:g} s on"
+        )
+        rows.append(f"| {span} | {share:.2f} | {'–' if mve is None else f'{mve:.3f}'} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--seeds", help="only these seeds, as FIRST-LAST (e.g. 100-104)")
+    ap.add_argument(
+        "--speeds", action="store_true", help="also the settled speed per asked speed band"
+    )
     args = ap.parse_args()
     wanted = None
     if args.seeds:
@@ -65,6 +112,7 @@ def main() -> None:
         "| falls after the switch + after switching back, of those alive at it |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    tables: list[tuple[str, list[dict]]] = []
     for folder in args.folders:
         results = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
         results = [r for r in results if wanted is None or r["seed"] in wanted]
@@ -76,6 +124,14 @@ def main() -> None:
             by_course.setdefault((r["course"], *r["databases"]), []).append(r)
         for course_results in by_course.values():
             print(row(folder.name, summarise(course_results)))
+            if args.speeds:
+                tables.append((folder.name, course_results))
+    for name, course_results in tables:
+        if "mve_after_goal_change" not in course_results[0]:
+            print(f"{name}: written before session 29, no settled speeds", file=sys.stderr)
+            continue
+        print(f"\n{name} ({course_results[0]['course']}):\n")
+        print("\n".join(speed_rows(course_results)))
 
 
 if __name__ == "__main__":

@@ -302,7 +302,7 @@ def graft_cmd(
 def evaluate_cmd(
     checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],
     course: Annotated[
-        str, typer.Option(help="goal course: speed_steps, reversals or database_switch")
+        str, typer.Option(help="goal course: speed_steps, reversals, speed_hold or database_switch")
     ] = "speed_steps",
     episodes: Annotated[int, typer.Option(min=1)] = 50,
     seconds: Annotated[float, typer.Option(min=1.0)] = 20.0,
@@ -349,13 +349,14 @@ def evaluate_cmd(
     """Run a trained policy on a scripted goal course: TRate, Len, MVE, FID and MModality
     as JSON (FID also per segment of a database-switch course)."""
     from racon.eval import encoder as motion_encoder
-    from racon.eval.courses import database_switch, reversals, speed_steps
+    from racon.eval.courses import database_switch, reversals, speed_hold, speed_steps
     from racon.eval.run import STARTS, evaluate, score
     from racon.rl.checkpoint import FLAG_RULES, load_policy
 
     courses = {
         "speed_steps": speed_steps,
         "reversals": reversals,
+        "speed_hold": speed_hold,
         "database_switch": database_switch,
     }
     if course not in courses:

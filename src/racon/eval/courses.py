@@ -63,6 +63,24 @@ def reversals(episodes: int, seconds: float = 20.0, seed: int = 0, fps: float = 
     return Course("reversals", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
 
 
+def speed_hold(
+    episodes: int,
+    seconds: float = 20.0,
+    seed: int = 0,
+    fps: float = 30.0,
+    speeds: tuple[float, float] = (0.5, 4.0),
+) -> Course:
+    """Straight ahead at one speed per episode, the speeds spread evenly over ``speeds``
+    across the episodes (a random heading each): the speed a character holds once it has
+    reached it, and the fastest it can run. Not in the paper; speed_steps changes the goal
+    every 4-7 s, so its error mixes the holding with the accelerating and turning."""
+    rng = np.random.default_rng(seed)
+    steps = round(seconds * fps)
+    speed = np.broadcast_to(np.linspace(*speeds, episodes), (steps, episodes)).copy()
+    direction = np.broadcast_to(rng.uniform(-np.pi, np.pi, episodes), (steps, episodes)).copy()
+    return Course("speed_hold", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
+
+
 def database_switch(
     episodes: int,
     seconds: float = 20.0,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from racon.env.rewards import STILL_MPS
@@ -17,12 +19,18 @@ def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray)
 
 
 def velocity_error_by_speed(
-    commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray, band_mps: float = 0.5
+    commanded: np.ndarray,
+    actual: np.ndarray,
+    alive: np.ndarray,
+    band_mps: float = 0.5,
+    settled: np.ndarray | None = None,
 ) -> list[dict]:
     """MVE per band of commanded speed, with the mean signed speed difference (actual minus
     commanded): whether a character's error comes from running too slowly at the top speeds
     or from everywhere. commanded, actual (T, N, 2); alive (T, N). Bands without a step are
-    left out."""
+    left out. With ``settled`` (T, N) bool (e.g. steps long after the last goal change), the
+    signed difference over those steps alone too (None where a band has none): the speed a
+    character holds once it has had time to reach it, apart from its acceleration."""
     goal_speed = np.linalg.norm(commanded, axis=-1)
     err = np.linalg.norm(commanded - actual, axis=-1)
     diff = np.linalg.norm(actual, axis=-1) - goal_speed
@@ -30,12 +38,67 @@ def velocity_error_by_speed(
     out = []
     for b in np.unique(band[alive]):
         m = alive & (band == b)
+        row = {
+            "speed_mps": [round(b * band_mps, 3), round((b + 1) * band_mps, 3)],
+            "steps": int(m.sum()),
+            "mve_mps": float(err[m].mean()),
+            "speed_minus_commanded_mps": float(diff[m].mean()),
+        }
+        if settled is not None:
+            held = m & settled
+            row["settled_steps"] = int(held.sum())
+            row["settled_speed_minus_commanded_mps"] = (
+                float(diff[held].mean()) if held.any() else None
+            )
+        out.append(row)
+    return out
+
+
+def goal_changed(commanded_speed: np.ndarray, commanded_direction: np.ndarray) -> np.ndarray:
+    """(T, E) bool: the commanded speed or direction changed at this step (the course's
+    start counting as a change)."""
+    changed = np.zeros(commanded_speed.shape, dtype=bool)
+    changed[0] = True
+    changed[1:] = (np.diff(commanded_speed, axis=0) != 0) | (
+        np.diff(commanded_direction, axis=0) != 0
+    )
+    return changed
+
+
+def steps_since_change(changed: np.ndarray) -> np.ndarray:
+    """(T, E) steps since the last True of ``changed`` (T, E) at or before each step; its
+    first row must be all True (as :func:`goal_changed` makes it)."""
+    steps = np.arange(changed.shape[0])[:, None]
+    last = np.maximum.accumulate(np.where(changed, steps, 0), axis=0)
+    return steps - last
+
+
+def velocity_error_after_change(
+    commanded: np.ndarray,
+    actual: np.ndarray,
+    alive: np.ndarray,
+    since: np.ndarray,
+    fps: float,
+    edges_s: tuple[float, ...] = (1.0, 2.0, 3.0),
+) -> list[dict]:
+    """MVE by the time since the last goal change, in windows split at ``edges_s`` (the
+    last one open-ended): each window's ``share`` of the alive steps and its MVE (None
+    where it has no step). Says how much of the MVE is the turning and accelerating after a
+    change (which the paper puts its large MVE down to) and how much the speed held after.
+    commanded, actual (T, E, 2); alive, since (T, E), since in steps."""
+    err = np.linalg.norm(commanded - actual, axis=-1)
+    seconds = since / fps
+    bounds = (0.0, *edges_s, np.inf)
+    total = max(int(alive.sum()), 1)
+    out = []
+    for lo, hi in itertools.pairwise(bounds):
+        m = alive & (seconds >= lo) & (seconds < hi)
         out.append(
             {
-                "speed_mps": [round(b * band_mps, 3), round((b + 1) * band_mps, 3)],
-                "steps": int(m.sum()),
-                "mve_mps": float(err[m].mean()),
-                "speed_minus_commanded_mps": float(diff[m].mean()),
+                "from_s": lo,
+                "to_s": None if np.isinf(hi) else hi,
+                "share": float(m.sum() / total),
+                "mve_mps": float(err[m].mean()) if m.any() else None,
             }
         )
     return out
@@ -93,11 +156,7 @@ def goal_changes_before(
     ``speed_after_mps`` and ``turn_deg`` (signed, left positive; both None at the start).
     (T, E) commands, at (E,). Falls cluster after goal changes when the character cannot
     follow the reference that a new goal retrieves; which changes, says where to look."""
-    changed = np.zeros(commanded_speed.shape, dtype=bool)
-    changed[0] = True
-    changed[1:] = (np.diff(commanded_speed, axis=0) != 0) | (
-        np.diff(commanded_direction, axis=0) != 0
-    )
+    changed = goal_changed(commanded_speed, commanded_direction)
     out = []
     for n in np.flatnonzero(at >= 0):
         last = int(np.flatnonzero(changed[: at[n] + 1, n])[-1])

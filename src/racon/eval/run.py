@@ -20,6 +20,9 @@ from racon.rl.checkpoint import Policy
 from racon.sim.humanoid import ROOT_QPOS
 
 CURVE_STEP = 3  # the speed error after a step is reported every 0.1 s
+# Seconds after a goal change from which a character counts as settled at the asked speed:
+# the speed error after a step of the shipped model falls to its floor by then.
+SETTLE_S = 3.0
 GENERATED_STRIDE = 5  # frames between the starts of generated windows
 REAL_STRIDE = 5
 MMODALITY_PAIRS = 100
@@ -278,13 +281,22 @@ def score(
             ]
         ],
     }
+    since = metrics.steps_since_change(metrics.goal_changed(course.speed, course.direction))
+    result["mve_after_goal_change"] = metrics.velocity_error_after_change(
+        rec.commanded, rec.actual, rec.alive, since, 30.0
+    )
     # Where the error comes from: per band of commanded speed, the character and the
-    # reference it follows (a character slower than its reference at the top speeds).
+    # reference it follows (a character slower than its reference at the top speeds), also
+    # once it has had SETTLE_S to reach the asked speed.
+    settled = since >= SETTLE_S * 30.0
+    ref_keys = ("mve_mps", "speed_minus_commanded_mps", "settled_speed_minus_commanded_mps")
     result["mve_by_commanded_speed"] = [
-        {**own, "reference": {k: ref[k] for k in ("mve_mps", "speed_minus_commanded_mps")}}
+        {**own, "reference": {k: ref[k] for k in ref_keys}}
         for own, ref in zip(
-            metrics.velocity_error_by_speed(rec.commanded, rec.actual, rec.alive),
-            metrics.velocity_error_by_speed(rec.commanded, rec.reference, rec.alive),
+            metrics.velocity_error_by_speed(rec.commanded, rec.actual, rec.alive, settled=settled),
+            metrics.velocity_error_by_speed(
+                rec.commanded, rec.reference, rec.alive, settled=settled
+            ),
             strict=True,
         )
     ]
