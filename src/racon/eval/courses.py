@@ -74,11 +74,16 @@ def speed_hold(
     across the episodes (a random heading each): the speed a character holds once it has
     reached it, and the fastest it can run. Not in the paper; speed_steps changes the goal
     every 4-7 s, so its error mixes the holding with the accelerating and turning."""
-    rng = np.random.default_rng(seed)
     steps = round(seconds * fps)
+    direction = _straight(steps, episodes, seed)
     speed = np.broadcast_to(np.linspace(*speeds, episodes), (steps, episodes)).copy()
-    direction = np.broadcast_to(rng.uniform(-np.pi, np.pi, episodes), (steps, episodes)).copy()
     return Course("speed_hold", direction, speed, np.zeros((steps, episodes), dtype=np.int64))
+
+
+def _straight(steps: int, episodes: int, seed: int) -> np.ndarray:
+    """(steps, episodes) directions: one random heading per episode, held all course long."""
+    rng = np.random.default_rng(seed)
+    return np.broadcast_to(rng.uniform(-np.pi, np.pi, episodes), (steps, episodes)).copy()
 
 
 def database_switch(
@@ -92,9 +97,8 @@ def database_switch(
     """The paper's Fig. 1 / Fig. 5 experiment: straight ahead at one speed while the
     database changes, in equal segments of ``order`` (indexes into the evaluated databases:
     (0, 1, 0) is locomotion, then cartwheel, then locomotion again)."""
-    rng = np.random.default_rng(seed)
     steps = round(seconds * fps)
-    direction = np.broadcast_to(rng.uniform(-np.pi, np.pi, episodes), (steps, episodes)).copy()
+    direction = _straight(steps, episodes, seed)
     speed = np.full((steps, episodes), speed_mps)
     bounds = np.linspace(0, steps, len(order) + 1).round().astype(int)
     database = np.zeros((steps, episodes), dtype=np.int64)
