@@ -127,8 +127,8 @@ def main() -> None:
             if args.speeds:
                 tables.append((folder.name, course_results))
     for name, course_results in tables:
-        if "mve_after_goal_change" not in course_results[0]:
-            print(f"{name}: written before session 29, no settled speeds", file=sys.stderr)
+        if not all("mve_after_goal_change" in r for r in course_results):
+            print(f"{name}: some results predate session 29, no settled speeds", file=sys.stderr)
             continue
         print(f"\n{name} ({course_results[0]['course']}):\n")
         print("\n".join(speed_rows(course_results)))
