@@ -43,10 +43,41 @@ def test_the_root_velocity_term_compares_speeds_in_each_ones_heading_frame():
     ref_qvel[:, 0] = 3.0
     qvel[0, 1], qvel[1, 0], qvel[2, 0] = 3.0, 2.0, -3.0
     body = np.zeros((n, nb, 3))
-    scales = {"height": 1.0, "rot": 1.0, "avel": 1.0, "loc": 1.0, "pose": 1.0, "vel": 0.5}
+    scales = dict.fromkeys(EnvConfig().ref_scales, 1.0) | {"vel": 0.5}
     terms = rewards.reference_terms(qpos, qvel, body, ref_qpos, ref_qvel, body, scales)
     # As fast ahead as its reference whatever the heading; 1 m/s slower; running backwards.
     np.testing.assert_allclose(terms["ref_vel"], np.exp(-0.5 * np.array([0.0, 1.0, 36.0])))
+
+
+def test_the_heading_term_compares_yaws_in_the_world_across_the_wrap():
+    from racon.sim.humanoid import layout
+
+    def facing(yaw_rad):
+        return np.stack([np.cos(yaw_rad / 2), 0 * yaw_rad, 0 * yaw_rad, np.sin(yaw_rad / 2)], 1)
+
+    n, nb = 3, layout().num_bodies
+    qpos, ref_qpos = np.zeros((n, 35)), np.zeros((n, 35))
+    qpos[:, 2] = ref_qpos[:, 2] = 0.9
+    # Same heading; 30 degrees behind; 170 against -170 degrees (20 apart across the wrap).
+    qpos[:, 3:7] = facing(np.radians([40.0, 10.0, 170.0]))
+    ref_qpos[:, 3:7] = facing(np.radians([40.0, 40.0, -170.0]))
+    qvel = np.zeros((n, 34))
+    body = np.zeros((n, nb, 3))
+    scales = dict(EnvConfig().ref_scales, heading=2.0)
+    terms = rewards.reference_terms(qpos, qvel, body, ref_qpos, qvel, body, scales)
+    expected = np.exp(-2.0 * np.radians([0.0, 30.0, 20.0]) ** 2)
+    np.testing.assert_allclose(terms["ref_heading"], expected, atol=1e-9)
+    # Eq. 2's terms are blind to the heading: all three characters score the same.
+    for name in ("ref_height", "ref_rot", "ref_avel", "ref_loc"):
+        np.testing.assert_allclose(terms[name], terms[name][0])
+
+
+def test_ref_scales_a_config_leaves_out_keep_their_defaults_and_unknown_ones_are_refused():
+    # A checkpoint written before a scale existed names only the older ones.
+    cfg = EnvConfig(ref_scales={"height": 50.0, "rot": 10.0})
+    assert cfg.ref_scales == {**EnvConfig().ref_scales, "height": 50.0}
+    with pytest.raises(ValueError, match="unknown ref_scales"):
+        EnvConfig(ref_scales={"hieght": 50.0})
 
 
 def test_heading_frame_and_tilt_match_the_quaternion_definitions():

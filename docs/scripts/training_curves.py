@@ -25,6 +25,7 @@ PANELS = {
         "reward/ref_avel",
         "reward/ref_loc",
         "reward/ref_vel",  # logged since session 15 (empty before)
+        "reward/ref_heading",  # logged since session 30 (empty before)
     ],
     "prior reward and discriminator": ["reward/prior", "disc_accuracy", "disc_real", "disc_fake"],
     "policy rewards": ["ctrl/reward", "retr/reward"],

@@ -35,6 +35,16 @@ FALL_BODIES = ("pelvis", "torso", "head")
 # The observations take the characters they are for: all of them in training, those with a
 # session when serving (parked slots cost nothing).
 ALL = slice(None)
+# exp(-scale * squared error) of each reference term (racon.env.rewards.reference_terms).
+REF_SCALES = {
+    "height": 100.0,
+    "rot": 10.0,
+    "avel": 0.1,
+    "loc": 20.0,
+    "pose": 2.0,
+    "vel": 0.5,  # 1 m/s slower than the reference: 0.61; 2 m/s: 0.14
+    "heading": 4.0,  # 10 degrees off the reference's heading: 0.89; 30: 0.33; 60: 0.01
+}
 
 
 @dataclass
@@ -86,16 +96,8 @@ class EnvConfig:
     # {}: off. Not in ENV_FIELDS, so evaluation and serving count falls only.
     max_ref_tilt_gap_deg_by_database: dict = field(default_factory=dict)
     max_turn_per_clip_rad: float = 0.8
-    ref_scales: dict = field(
-        default_factory=lambda: {
-            "height": 100.0,
-            "rot": 10.0,
-            "avel": 0.1,
-            "loc": 20.0,
-            "pose": 2.0,
-            "vel": 0.5,  # 1 m/s slower than the reference: 0.61; 2 m/s: 0.14
-        }
-    )
+    # A config or checkpoint that names only some scales keeps the defaults of the others.
+    ref_scales: dict = field(default_factory=lambda: dict(REF_SCALES))
     goals: GoalConfig = field(default_factory=GoalConfig)
     # Episode starts drawn evenly over 0.5 m/s speed bands instead of uniformly over clips
     # (racon.env.spawn): fast starts, where racon_pb5e fell most, trained as often as slow.
@@ -103,6 +105,10 @@ class EnvConfig:
     threads: int = 2
 
     def __post_init__(self) -> None:
+        unknown = sorted(set(self.ref_scales) - set(REF_SCALES))
+        if unknown:
+            raise ValueError(f"unknown ref_scales {unknown} (known: {', '.join(REF_SCALES)})")
+        self.ref_scales = {**REF_SCALES, **self.ref_scales}
         by_database = self.pd_reference_weight_by_database
         if not isinstance(by_database, dict):
             raise ValueError(

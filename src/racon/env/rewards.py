@@ -4,8 +4,10 @@ The control reward (paper eq. 3) is ``w_g r_g + w_ref r_ref + w_prior r_prior`` 
 reference reward of eq. 2 built from root height, root tilt (independent of yaw), root
 angular velocity in the root frame and end-effector positions relative to the root; a
 fifth term, the joint-angle pose error of DeepMimic and DReCon-style tracking, is measured
-too and weighted only by the tracking baseline's config, and a sixth, the root's horizontal
-velocity against the reference's, is measured and weighted by no shipped config. The
+too and weighted only by the tracking baseline's config; a sixth, the root's horizontal
+velocity against the reference's, and a seventh, the pelvis's heading against the
+reference's (a departure from eq. 2, which is yaw-independent), are measured and weighted
+by no shipped config. The
 retrieval reward (eq. 1) is ``w_g r~_g + w_prior r_prior`` with the goal term measured on
 the retrieved reference instead of the character.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from racon.env.observations import in_heading_frame, local_up
+from racon.motion import quat
 from racon.sim.humanoid import END_EFFECTORS, ROOT_QPOS, layout
 
 STILL_MPS = 0.1  # below this commanded speed, direction is meaningless
@@ -42,10 +45,12 @@ def reference_terms(
     ref_body_pos: np.ndarray,
     scales: dict[str, float],
 ) -> dict[str, np.ndarray]:
-    """The four terms of eq. 2, and two more, as exp(-scale * squared error): the joint-angle
-    pose term, and the root's horizontal velocity, each in its own heading frame (eq. 2 has
+    """The four terms of eq. 2, and three more, as exp(-scale * squared error): the joint-angle
+    pose term; the root's horizontal velocity, each in its own heading frame (eq. 2 has
     no term for how fast the root moves: a character can match the reference's limbs
-    relative to its root while running slower than it)."""
+    relative to its root while running slower than it); and the heading, the pelvis's yaw
+    against the reference's in the world (every term of eq. 2 is blind to yaw, so a
+    character can turn behind its reference at no cost to the reference reward)."""
     height = (qpos[:, 2] - ref_qpos[:, 2]) ** 2
     tilt = np.sum(
         (local_up(qpos[:, 3:ROOT_QPOS]) - local_up(ref_qpos[:, 3:ROOT_QPOS])) ** 2, axis=1
@@ -67,6 +72,7 @@ def reference_terms(
     loc = np.sum((ours[:, :-1] - theirs[:, :-1]) ** 2, axis=(1, 2))
     pose = np.sum((qpos[:, ROOT_QPOS:] - ref_qpos[:, ROOT_QPOS:]) ** 2, axis=1)
     vel = np.sum((ours[:, -1, :2] - theirs[:, -1, :2]) ** 2, axis=1)
+    heading = quat.yaw_gap(qpos[:, 3:ROOT_QPOS], ref_qpos[:, 3:ROOT_QPOS]) ** 2
     return {
         "ref_height": np.exp(-scales["height"] * height),
         "ref_rot": np.exp(-scales["rot"] * tilt),
@@ -74,6 +80,7 @@ def reference_terms(
         "ref_loc": np.exp(-scales["loc"] * loc),
         "ref_pose": np.exp(-scales["pose"] * pose),
         "ref_vel": np.exp(-scales["vel"] * vel),
+        "ref_heading": np.exp(-scales["heading"] * heading),
     }
 
 

@@ -75,6 +75,11 @@ def yaw(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
 
 
+def yaw_gap(q: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """(...) radians in [-pi, pi) from the heading of ``other`` to that of ``q`` (wxyz, ...,4)."""
+    return (yaw(q) - yaw(other) + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def tilt_from_upright_deg(q: np.ndarray) -> np.ndarray:
     """(...) degrees between the body's up axis and the world's, for wxyz quaternions
     (..., 4): 0 standing, 90 on its side, 180 upside down."""

@@ -12,7 +12,15 @@ import torch
 from racon.env.racon_env import RaconEnv
 from racon.rl.experts import Controllers
 
-REF_TERMS = ("ref_height", "ref_rot", "ref_avel", "ref_loc", "ref_pose", "ref_vel")
+REF_TERMS = (
+    "ref_height",
+    "ref_rot",
+    "ref_avel",
+    "ref_loc",
+    "ref_pose",
+    "ref_vel",
+    "ref_heading",
+)
 STEP_KEYS = (
     "obs_r",
     "act_r",
