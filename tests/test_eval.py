@@ -95,6 +95,37 @@ def test_velocity_error_is_split_by_the_time_since_the_last_goal_change():
     assert empty[1] == {"from_s": 10.0, "to_s": None, "share": 0.0, "mve_mps": None}
 
 
+def test_turns_are_timed_until_the_velocity_points_within_the_tolerance_of_the_goal():
+    # 1 fps, 8 steps, four episodes at 2 m/s; each turns its goal by 90 degrees at step 2.
+    steps, fps = 8, 1.0
+    direction = np.zeros((steps, 4))
+    direction[2:] = np.pi / 2
+    speed = np.full((steps, 4), 2.0)
+    speed[:, 2] = [0.0, 0.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0]  # 2: starts from standing
+    direction[5:, 3] = 0.0  # 3: turns back at step 5 before it has turned
+    commanded = speed[..., None] * np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+    # The character's velocity turns 35 degrees a step from step 2 (20 degrees off the goal
+    # at step 3, on it at step 4); episode 3 never turns.
+    heading = np.zeros((steps, 4))
+    heading[2:] = np.radians(np.minimum(35.0 * np.arange(1, steps - 1), 90.0))[:, None]
+    heading[:, 3] = 0.0
+    actual = 2.0 * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    alive = np.ones((steps, 4), dtype=bool)
+    alive[3:, 1] = False  # 1 fell before it turned
+    changed = metrics.goal_changed(speed, direction)
+    times = metrics.turn_response_s(commanded, actual, alive, changed, fps)
+    # Episode 0: within 30 degrees at step 3 (70 of 90 turned), 1 s after the change; 1
+    # fell first; 2 started from standing (no turn); 3 turned 90 then back by 90 (the
+    # second turn is met at once: it runs along x all along).
+    assert times == [1.0, None, None, 0.0]
+    # A tolerance of 10 degrees is met only at step 4 (90 turned); a wider minimum turn
+    # leaves them all out.
+    assert metrics.turn_response_s(commanded, actual, alive, changed, fps, within_deg=10.0)[
+        0
+    ] == pytest.approx(2.0)
+    assert metrics.turn_response_s(commanded, actual, alive, changed, fps, min_turn_deg=95) == []
+
+
 def test_the_goal_change_before_a_fall_is_the_last_speed_step_or_turn():
     speed = np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0]])
     direction = np.zeros((4, 3))

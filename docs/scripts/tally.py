@@ -8,7 +8,8 @@ course that switches databases, it also counts the falls after the first switch:
 switched-to segment (cartwheel, zombie) and after switching back, out of the characters
 alive at the switch. With ``--speeds``, a second table per folder: by band of asked speed,
 the speed the characters and their references held once settled (3 s after a goal change,
-results since session 29), and the MVE by time since the last goal change.
+results since session 29), the MVE by time since the last goal change, and (results since
+session 30) the median time the turns took, the characters' and their references'.
 """
 
 from __future__ import annotations
@@ -95,6 +96,27 @@ def speed_rows(results: list[dict]) -> list[str]:
     return rows
 
 
+def turn_rows(results: list[dict]) -> list[str]:
+    """Markdown rows: over the seeds' timed turns, how many, the median seconds until the
+    velocity points near the goal (a turn never made counting as longer than any made)
+    and how many were made, for the characters and their references."""
+    spec = results[0]["turn_response_s"]
+    rows = [
+        f"| turns of more than {spec['min_turn_deg']:g}° at {spec['min_speed_mps']:g} m/s or "
+        f"more, until within {spec['within_deg']:g}° | turns | median (s) | made |",
+        "| --- | --- | --- | --- |",
+    ]
+    for who in ("character", "reference"):
+        times = [t for r in results for t in r["turn_response_s"][who]]
+        made = sorted(t for t in times if t is not None)
+        # The median with the turns not made last: a value only if over half were made.
+        mid = (len(times) - 1) / 2
+        median = (made[int(mid)] + made[int(mid + 0.5)]) / 2 if len(made) > int(mid + 0.5) else None
+        shown = "–" if median is None else f"{median:.2f}"
+        rows.append(f"| {who} | {len(times)} | {shown} | {len(made)} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+", type=Path)
@@ -132,6 +154,9 @@ def main() -> None:
             continue
         print(f"\n{name} ({course_results[0]['course']}):\n")
         print("\n".join(speed_rows(course_results)))
+        if all("turn_response_s" in r for r in course_results):
+            print()
+            print("\n".join(turn_rows(course_results)))
 
 
 if __name__ == "__main__":

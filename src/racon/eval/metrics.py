@@ -104,6 +104,43 @@ def velocity_error_after_change(
     return out
 
 
+def turn_response_s(
+    commanded: np.ndarray,
+    actual: np.ndarray,
+    alive: np.ndarray,
+    changed: np.ndarray,
+    fps: float,
+    min_turn_deg: float = 45.0,
+    min_speed_mps: float = 1.0,
+    within_deg: float = 30.0,
+) -> list[float | None]:
+    """How long turns take: for each goal change that turns the commanded direction by more
+    than ``min_turn_deg`` and asks for at least ``min_speed_mps`` (from a goal that moved;
+    the start is not a turn), the seconds until the horizontal velocity ``actual`` first
+    points within ``within_deg`` of the goal, or None if it did not before the next change,
+    the end or a fall. In episode order, then time. commanded, actual (T, E, 2); alive,
+    changed (T, E) bool, ``changed`` as :func:`goal_changed` makes it."""
+    goal_speed = np.linalg.norm(commanded, axis=-1)
+    goal_dir = np.arctan2(commanded[..., 1], commanded[..., 0])
+    gap = np.arctan2(actual[..., 1], actual[..., 0]) - goal_dir
+    gap_deg = np.abs(np.degrees((gap + np.pi) % (2 * np.pi) - np.pi))
+    close = alive & (gap_deg <= within_deg) & (np.linalg.norm(actual, axis=-1) >= STILL_MPS)
+    steps = changed.shape[0]
+    out: list[float | None] = []
+    for n in range(changed.shape[1]):
+        at = np.flatnonzero(changed[:, n])
+        for t, end in zip(at, [*at[1:], steps], strict=True):
+            if t == 0 or not alive[t, n] or goal_speed[t - 1, n] < STILL_MPS:
+                continue
+            turn = goal_dir[t, n] - goal_dir[t - 1, n]
+            turn_deg = abs(np.degrees((turn + np.pi) % (2 * np.pi) - np.pi))
+            if turn_deg <= min_turn_deg or goal_speed[t, n] < min_speed_mps:
+                continue
+            hit = np.flatnonzero(close[t:end, n])
+            out.append(float(hit[0] / fps) if hit.size else None)
+    return out
+
+
 def termination_rate(fell: np.ndarray) -> float:
     """TRate: share of episodes that ended in a fall. fell (E,) bool."""
     return float(np.mean(fell)) if fell.size else float("nan")

@@ -23,6 +23,8 @@ CURVE_STEP = 3  # the speed error after a step is reported every 0.1 s
 # Seconds after a goal change from which a character counts as settled at the asked speed:
 # the speed error after a step of the shipped model falls to its floor by then.
 SETTLE_S = 3.0
+# The turns timed (metrics.turn_response_s): those of session 29's measure of the lag.
+TURN = {"min_turn_deg": 45.0, "min_speed_mps": 1.0, "within_deg": 30.0}
 GENERATED_STRIDE = 5  # frames between the starts of generated windows
 REAL_STRIDE = 5
 MMODALITY_PAIRS = 100
@@ -281,10 +283,25 @@ def score(
             ]
         ],
     }
-    since = metrics.steps_since_change(metrics.goal_changed(course.speed, course.direction))
+    changed = metrics.goal_changed(course.speed, course.direction)
+    since = metrics.steps_since_change(changed)
     result["mve_after_goal_change"] = metrics.velocity_error_after_change(
         rec.commanded, rec.actual, rec.alive, since, 30.0
     )
+    # How long the turns take, the character's and its reference's: the character turning
+    # behind the reference it follows shows here (session 29 measured about 0.4 s).
+    result["turn_response_s"] = {
+        **TURN,
+        **{
+            who: [
+                _rounded(x, 3)
+                for x in metrics.turn_response_s(
+                    rec.commanded, velocity, rec.alive, changed, 30.0, **TURN
+                )
+            ]
+            for who, velocity in (("character", rec.actual), ("reference", rec.reference))
+        },
+    }
     # Where the error comes from: per band of commanded speed, the character and the
     # reference it follows (a character slower than its reference at the top speeds), also
     # once it has had SETTLE_S to reach the asked speed.
