@@ -95,7 +95,7 @@ def test_velocity_error_is_split_by_the_time_since_the_last_goal_change():
     assert empty[1] == {"from_s": 10.0, "to_s": None, "share": 0.0, "mve_mps": None}
 
 
-def test_turns_are_timed_until_the_velocity_points_within_the_tolerance_of_the_goal():
+def test_turns_are_timed_until_the_direction_comes_within_the_tolerance_of_the_goal():
     # 1 fps, 8 steps, four episodes at 2 m/s; each turns its goal by 90 degrees at step 2.
     steps, fps = 8, 1.0
     direction = np.zeros((steps, 4))
@@ -113,17 +113,22 @@ def test_turns_are_timed_until_the_velocity_points_within_the_tolerance_of_the_g
     alive = np.ones((steps, 4), dtype=bool)
     alive[3:, 1] = False  # 1 fell before it turned
     changed = metrics.goal_changed(speed, direction)
-    times = metrics.turn_response_s(commanded, actual, alive, changed, fps)
+    moving = metrics.velocity_direction(actual)
+    times = metrics.turn_response_s(commanded, moving, alive, changed, fps)
     # Episode 0: within 30 degrees at step 3 (70 of 90 turned), 1 s after the change; 1
     # fell first; 2 started from standing (no turn); 3 turned 90 then back by 90 (the
     # second turn is met at once: it runs along x all along).
     assert times == [1.0, None, None, 0.0]
     # A tolerance of 10 degrees is met only at step 4 (90 turned); a wider minimum turn
     # leaves them all out.
-    assert metrics.turn_response_s(commanded, actual, alive, changed, fps, within_deg=10.0)[
+    assert metrics.turn_response_s(commanded, moving, alive, changed, fps, within_deg=10.0)[
         0
     ] == pytest.approx(2.0)
-    assert metrics.turn_response_s(commanded, actual, alive, changed, fps, min_turn_deg=95) == []
+    assert metrics.turn_response_s(commanded, moving, alive, changed, fps, min_turn_deg=95) == []
+    # A velocity below 0.1 m/s has no direction, so it never counts as turned.
+    stopped = metrics.velocity_direction(0.04 * actual)  # 0.08 m/s
+    assert np.isnan(stopped).all()
+    assert metrics.turn_response_s(commanded, stopped, alive, changed, fps) == [None] * 4
 
 
 def test_the_goal_change_before_a_fall_is_the_last_speed_step_or_turn():

@@ -99,21 +99,24 @@ def speed_rows(results: list[dict]) -> list[str]:
 def turn_rows(results: list[dict]) -> list[str]:
     """Markdown rows: over the seeds' timed turns, how many, the median seconds until the
     velocity points near the goal (a turn never made counting as longer than any made)
-    and how many were made, for the characters and their references."""
+    and how many were made, for the characters and their references, by the direction of
+    the velocity and by the pelvis's heading."""
     spec = results[0]["turn_response_s"]
     rows = [
         f"| turns of more than {spec['min_turn_deg']:g}° at {spec['min_speed_mps']:g} m/s or "
         f"more, until within {spec['within_deg']:g}° | turns | median (s) | made |",
         "| --- | --- | --- | --- |",
     ]
-    for who in ("character", "reference"):
-        times = [t for r in results for t in r["turn_response_s"][who]]
+    # The velocity's direction, and (since the heading was added) the pelvis's heading.
+    spec_keys = ("min_turn_deg", "min_speed_mps", "within_deg")
+    for who in [k for k in spec if k not in spec_keys]:
+        times = [t for r in results for t in r["turn_response_s"].get(who, [])]
         made = sorted(t for t in times if t is not None)
         # The median with the turns not made last: a value only if over half were made.
         mid = (len(times) - 1) / 2
         median = (made[int(mid)] + made[int(mid + 0.5)]) / 2 if len(made) > int(mid + 0.5) else None
         shown = "–" if median is None else f"{median:.2f}"
-        rows.append(f"| {who} | {len(times)} | {shown} | {len(made)} |")
+        rows.append(f"| {who.replace('_', ' ')} | {len(times)} | {shown} | {len(made)} |")
     return rows
 
 

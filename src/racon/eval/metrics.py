@@ -104,9 +104,15 @@ def velocity_error_after_change(
     return out
 
 
+def velocity_direction(velocity: np.ndarray) -> np.ndarray:
+    """(...) direction in radians of horizontal velocities (..., 2), NaN below ``STILL_MPS``."""
+    angle = np.arctan2(velocity[..., 1], velocity[..., 0])
+    return np.where(np.linalg.norm(velocity, axis=-1) >= STILL_MPS, angle, np.nan)
+
+
 def turn_response_s(
     commanded: np.ndarray,
-    actual: np.ndarray,
+    direction: np.ndarray,
     alive: np.ndarray,
     changed: np.ndarray,
     fps: float,
@@ -116,15 +122,16 @@ def turn_response_s(
 ) -> list[float | None]:
     """How long turns take: for each goal change that turns the commanded direction by more
     than ``min_turn_deg`` and asks for at least ``min_speed_mps`` (from a goal that moved;
-    the start is not a turn), the seconds until the horizontal velocity ``actual`` first
-    points within ``within_deg`` of the goal, or None if it did not before the next change,
-    the end or a fall. In episode order, then time. commanded, actual (T, E, 2); alive,
-    changed (T, E) bool, ``changed`` as :func:`goal_changed` makes it."""
+    the start is not a turn), the seconds until ``direction`` (T, E) radians, NaN where
+    there is none (e.g. :func:`velocity_direction`, or a heading) first comes within
+    ``within_deg`` of the goal's, or None if it did not before the next change, the end or a
+    fall. In episode order, then time. commanded (T, E, 2); alive, changed (T, E) bool,
+    ``changed`` as :func:`goal_changed` makes it."""
     goal_speed = np.linalg.norm(commanded, axis=-1)
     goal_dir = np.arctan2(commanded[..., 1], commanded[..., 0])
-    gap = np.arctan2(actual[..., 1], actual[..., 0]) - goal_dir
-    gap_deg = np.abs(np.degrees((gap + np.pi) % (2 * np.pi) - np.pi))
-    close = alive & (gap_deg <= within_deg) & (np.linalg.norm(actual, axis=-1) >= STILL_MPS)
+    with np.errstate(invalid="ignore"):
+        gap_deg = np.abs(np.degrees((direction - goal_dir + np.pi) % (2 * np.pi) - np.pi))
+        close = alive & (gap_deg <= within_deg)
     steps = changed.shape[0]
     out: list[float | None] = []
     for n in range(changed.shape[1]):

@@ -14,7 +14,7 @@ from racon.env.racon_env import EnvConfig, RaconEnv
 from racon.eval import encoder as motion_encoder
 from racon.eval import metrics, motion_stats
 from racon.eval.courses import Course, segments
-from racon.motion.quat import tilt_from_upright_deg
+from racon.motion.quat import tilt_from_upright_deg, yaw
 from racon.retrieval.retriever import LocalRetriever
 from racon.rl.checkpoint import Policy
 from racon.sim.humanoid import ROOT_QPOS
@@ -288,18 +288,26 @@ def score(
     result["mve_after_goal_change"] = metrics.velocity_error_after_change(
         rec.commanded, rec.actual, rec.alive, since, 30.0
     )
-    # How long the turns take, the character's and its reference's: the character turning
-    # behind the reference it follows shows here (session 29 measured about 0.4 s).
+    # How long the turns take, the character's and its reference's, by the direction of the
+    # velocity and by the pelvis's heading: the character's velocity turning behind the
+    # reference it follows shows here (session 29: about 0.4 s), and whether it faces the
+    # new way late or faces it and runs on (session 30: the second, mostly).
+    directions = {
+        "character": metrics.velocity_direction(rec.actual),
+        "reference": metrics.velocity_direction(rec.reference),
+        "character_heading": yaw(rec.qpos[..., 3:ROOT_QPOS].astype(np.float64)),
+        "reference_heading": yaw(rec.ref_qpos[..., 3:ROOT_QPOS].astype(np.float64)),
+    }
     result["turn_response_s"] = {
         **TURN,
         **{
             who: [
                 _rounded(x, 3)
                 for x in metrics.turn_response_s(
-                    rec.commanded, velocity, rec.alive, changed, 30.0, **TURN
+                    rec.commanded, direction, rec.alive, changed, 30.0, **TURN
                 )
             ]
-            for who, velocity in (("character", rec.actual), ("reference", rec.reference))
+            for who, direction in directions.items()
         },
     }
     # Where the error comes from: per band of commanded speed, the character and the
