@@ -98,7 +98,7 @@ def speed_rows(results: list[dict]) -> list[str]:
 
 def turn_rows(results: list[dict]) -> list[str]:
     """Markdown rows: over the seeds' timed turns, how many, the median seconds until the
-    velocity points near the goal (a turn never made counting as longer than any made)
+    direction comes near the goal's (a turn never made counting as longer than any made)
     and how many were made, for the characters and their references, by the direction of
     the velocity and by the pelvis's heading."""
     spec = results[0]["turn_response_s"]

@@ -9,6 +9,11 @@ import numpy as np
 from racon.env.rewards import STILL_MPS
 
 
+def signed_deg(delta_rad):
+    """An angle difference in radians as degrees in [-180, 180) (left positive)."""
+    return np.degrees((delta_rad + np.pi) % (2 * np.pi) - np.pi)
+
+
 def velocity_error(commanded: np.ndarray, actual: np.ndarray, alive: np.ndarray) -> float:
     """MVE: mean norm of the horizontal velocity error (m/s) over the steps where ``alive``.
 
@@ -130,7 +135,7 @@ def turn_response_s(
     goal_speed = np.linalg.norm(commanded, axis=-1)
     goal_dir = np.arctan2(commanded[..., 1], commanded[..., 0])
     with np.errstate(invalid="ignore"):
-        gap_deg = np.abs(np.degrees((direction - goal_dir + np.pi) % (2 * np.pi) - np.pi))
+        gap_deg = np.abs(signed_deg(direction - goal_dir))
         close = alive & (gap_deg <= within_deg)
     steps = changed.shape[0]
     out: list[float | None] = []
@@ -140,7 +145,7 @@ def turn_response_s(
             if t == 0 or not alive[t, n] or goal_speed[t - 1, n] < STILL_MPS:
                 continue
             turn = goal_dir[t, n] - goal_dir[t - 1, n]
-            turn_deg = abs(np.degrees((turn + np.pi) % (2 * np.pi) - np.pi))
+            turn_deg = abs(signed_deg(turn))
             if turn_deg <= min_turn_deg or goal_speed[t, n] < min_speed_mps:
                 continue
             hit = np.flatnonzero(close[t:end, n])
@@ -208,7 +213,7 @@ def goal_changes_before(
         turn = None
         if before is not None:
             delta = commanded_direction[last, n] - commanded_direction[before, n]
-            turn = float(np.degrees((delta + np.pi) % (2 * np.pi) - np.pi))
+            turn = float(signed_deg(delta))
         out.append(
             {
                 "episode": int(n),
@@ -232,7 +237,7 @@ def start_motion(
     delta = np.arctan2(goal_velocity[:, 1], goal_velocity[:, 0]) - np.arctan2(
         velocity[:, 1], velocity[:, 0]
     )
-    turn = np.degrees((delta + np.pi) % (2 * np.pi) - np.pi)
+    turn = signed_deg(delta)
     moving = (speed >= still_mps) & (np.linalg.norm(goal_velocity, axis=1) >= still_mps)
     return speed, np.where(moving, turn, np.nan)
 
