@@ -78,6 +78,9 @@ def test_ref_scales_a_config_leaves_out_keep_their_defaults_and_unknown_ones_are
     assert cfg.ref_scales == {**EnvConfig().ref_scales, "height": 50.0}
     with pytest.raises(ValueError, match="unknown ref_scales"):
         EnvConfig(ref_scales={"hieght": 50.0})
+    for bad in (3.0, {"height": "x"}, {"height": -1.0}):
+        with pytest.raises(ValueError, match="ref_scales must map term names"):
+            EnvConfig(ref_scales=bad)
 
 
 def test_heading_frame_and_tilt_match_the_quaternion_definitions():

@@ -105,7 +105,15 @@ class EnvConfig:
     threads: int = 2
 
     def __post_init__(self) -> None:
-        unknown = sorted(set(self.ref_scales) - set(REF_SCALES))
+        scales = self.ref_scales
+        if not isinstance(scales, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and v >= 0
+            for v in scales.values()
+        ):
+            raise ValueError(
+                f"ref_scales must map term names to non-negative numbers, not {scales!r}"
+            )
+        unknown = sorted(set(scales) - set(REF_SCALES))
         if unknown:
             raise ValueError(f"unknown ref_scales {unknown} (known: {', '.join(REF_SCALES)})")
         self.ref_scales = {**REF_SCALES, **self.ref_scales}
