@@ -45,8 +45,7 @@ def server(request):
         yield proc
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory) -> Path:
+def _untrained_checkpoint(run_dir: Path, *overrides: str) -> Path:
     """A tiny real checkpoint: the trainer of configs/train/smoke.yaml, saved untrained."""
     from racon.rl.train import Trainer, load_train_config
 
@@ -57,12 +56,18 @@ def checkpoint(tmp_path_factory) -> Path:
             "env.databases=[cartwheel]",
             "env.database_probs=[1.0]",
             "torch_threads=1",
+            *overrides,
         ],
     )
-    trainer = Trainer(cfg, tmp_path_factory.mktemp("run"))
+    trainer = Trainer(cfg, run_dir)
     path = trainer.save()
     trainer.env.close()
     return path
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    return _untrained_checkpoint(tmp_path_factory.mktemp("run"))
 
 
 class Stream:
@@ -453,6 +458,33 @@ def test_checkpoint_switches_to_physics_and_a_broken_one_keeps_it(
                         and f.policy_version == loaded.policy_version
                     )
                     assert all(math.isfinite(v) for v in f.joint_angles_rad)
+                finally:
+                    s.close()
+
+        run(main())
+
+
+@pytest.mark.e2e
+def test_a_policy_with_a_reference_preview_is_served_and_swapped_both_ways(checkpoint, tmp_path):
+    """A preview widens the control observation: the controller takes the width and the
+    preview from the checkpoint, and a plain policy after it gets the plain observation."""
+    preview = _untrained_checkpoint(tmp_path, "env.reference_preview_frames=[5,10]")
+    settings = _settings(databases=["cartwheel"], slots=2, sim_process=True)
+    with ThreadedController(settings) as proc:
+
+        async def main():
+            async with ControllerClient(target(proc)) as client:
+                s = Stream(
+                    client, goal_request(database="cartwheel", direction_rad=0.0, speed_mps=1.0)
+                )
+                try:
+                    for path in (preview, checkpoint, preview):
+                        loaded = await client.load_policy(str(path))
+                        assert loaded.mode == pb.CONTROL_MODE_PHYSICS
+                        frames = await s.frames(20)
+                        assert frames[-1].policy_version == loaded.policy_version
+                        assert all(math.isfinite(v) for v in frames[-1].joint_angles_rad)
+                    assert (await client.status()).last_policy_error == ""
                 finally:
                     s.close()
 

@@ -400,6 +400,53 @@ def test_one_step_shapes_terms_and_reasons(env):
     assert not np.any(result.fell & result.timeout)
 
 
+def test_the_reference_preview_adds_blocks_held_at_the_motions_last_frame(env):
+    """Each previewed frame appends the reference observation of that frame ahead, clamped
+    at the motion's end; the first 190 columns stay the paper's observation."""
+    from racon.env import observations as obs
+    from racon.rl.checkpoint import ENV_FIELDS
+
+    assert "reference_preview_frames" in ENV_FIELDS  # a loaded policy brings its preview
+    env.reset(np.arange(8))
+    env.retrieve(None, None)
+    plain = env.control_observation()
+    saved = env.cfg
+    try:
+        env.cfg = dataclasses.replace(saved, reference_preview_frames=[5, 30])
+        wide = env.control_observation()
+        assert wide.shape == (8, obs.control_obs_dim((5, 30))) == (8, 350)
+        np.testing.assert_array_equal(wide[:, :190], plain)
+        # Character 0's clip ends 4 frames ahead: both previews show its last frame.
+        end = env.ref_frame[0] + 4
+        saved_end = env.table.motion_end.copy()
+        env.table.motion_end[end - 4 : end] = end
+        try:
+            wide = env.control_observation()
+        finally:
+            env.table.motion_end[:] = saved_end
+        qpos, a = env.sim.qpos[:1], env._alignment(np.array([0]))
+        t, last = env.table, np.array([end - 1])
+        at_end = obs.reference(
+            qpos, t.qpos[last], t.qvel[last], t.body_pos[last], a.delta_yaw, a.source, a.target
+        )
+        np.testing.assert_allclose(wide[0, 190:270], at_end[0], atol=1e-5)
+        np.testing.assert_allclose(wide[0, 270:], at_end[0], atol=1e-5)
+        assert not np.allclose(wide[0, 110:190], at_end[0], atol=1e-3)  # +1 is not the end
+        blind = {"reference_in_control": False, "reference_preview_frames": [5]}
+        env.cfg = dataclasses.replace(saved, **blind)
+        assert not env.control_observation()[:, 110:].any()  # blind, at the same width
+        assert env.control_observation().shape == (8, 270)
+    finally:
+        env.cfg = saved
+        env.reset(np.arange(8))
+
+
+@pytest.mark.parametrize("bad", [[1], [10, 5], [5, 5], "5", [True], [31], [2.5]])
+def test_a_bad_reference_preview_is_refused(bad):
+    with pytest.raises(ValueError, match="reference_preview_frames"):
+        EnvConfig(reference_preview_frames=bad)
+
+
 def test_falls_are_detected_and_reset(env):
     """Pushing the PD targets to their limits makes characters fall; they restart standing."""
     fell = np.zeros(8, dtype=bool)

@@ -118,3 +118,10 @@ GOAL_DIM = 2
 DISC_STATE_DIM = 53
 RETRIEVAL_OBS_DIM = CHARACTER_DIM + GOAL_DIM + 24 + 1  # + raw query, + share of clip left
 CONTROL_OBS_DIM = CHARACTER_DIM + GOAL_DIM + REFERENCE_DIM
+MAX_PREVIEW_FRAMES = 30  # one second at 30 Hz: a preview beyond it is mostly another clip's
+
+
+def control_obs_dim(preview_frames: tuple[int, ...] = ()) -> int:
+    """The control observation's width with a reference preview (EnvConfig's
+    ``reference_preview_frames``): one more reference block per previewed frame."""
+    return CONTROL_OBS_DIM + REFERENCE_DIM * len(preview_frames)

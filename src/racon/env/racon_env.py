@@ -96,6 +96,11 @@ class EnvConfig:
     # {}: off. Not in ENV_FIELDS, so evaluation and serving count falls only.
     max_ref_tilt_gap_deg_by_database: dict = field(default_factory=dict)
     max_turn_per_clip_rad: float = 0.8
+    # Frames further ahead (beyond the next one) whose reference the controller also sees,
+    # each held at its motion's last frame: with the next frame alone it learns of a turn
+    # in the clip only as the clip makes it (docs/training.md, session 30). (): the paper's
+    # observation. Changes the control observation's width, so a model keeps its own.
+    reference_preview_frames: tuple[int, ...] = ()
     # A config or checkpoint that names only some scales keeps the defaults of the others.
     ref_scales: dict = field(default_factory=lambda: dict(REF_SCALES))
     goals: GoalConfig = field(default_factory=GoalConfig)
@@ -160,6 +165,22 @@ class EnvConfig:
                 f"fixed_retrieval_databases must be a list of database names, not {names!r}"
             )
         self.fixed_retrieval_databases = tuple(names)
+        preview = self.reference_preview_frames
+        if isinstance(preview, str | bytes) or not all(
+            isinstance(k, int) and not isinstance(k, bool) for k in preview
+        ):
+            raise ValueError(
+                f"reference_preview_frames must be a list of frame counts, not {preview!r}"
+            )
+        preview = tuple(preview)
+        if list(preview) != sorted(set(preview)) or not all(
+            1 < k <= obs.MAX_PREVIEW_FRAMES for k in preview
+        ):
+            raise ValueError(
+                "reference_preview_frames must rise strictly, each from 2 to "
+                f"{obs.MAX_PREVIEW_FRAMES} frames ahead, not {list(preview)}"
+            )
+        self.reference_preview_frames = preview
 
 
 @dataclass
@@ -501,26 +522,32 @@ class RaconEnv:
     # --- control half-step ----------------------------------------------------------
 
     def control_observation(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
-        """(N, 108 + 2 + 80): character, goal, and the reference one step ahead."""
+        """(N, 108 + 2 + 80 k): character, goal, and the reference one step ahead, then
+        at each of ``reference_preview_frames`` (k blocks in all)."""
         qpos = self.sim.qpos[idx]
+        ahead = (1, *self.cfg.reference_preview_frames)
         if self.cfg.reference_in_control:
-            frames, t, align = self.ref_frame[idx] + 1, self.table, self._alignment(idx)
-            ref = obs.reference(
-                qpos,
-                t.qpos[frames],
-                t.qvel[frames],
-                t.body_pos[frames],
-                align.delta_yaw,
-                align.source,
-                align.target,
-            )
-        else:
-            ref = np.zeros((qpos.shape[0], obs.REFERENCE_DIM))  # same width, one network code
+            frame, t, align = self.ref_frame[idx], self.table, self._alignment(idx)
+            last = t.motion_end[frame] - 1
+            refs = [
+                obs.reference(
+                    qpos,
+                    t.qpos[frames],
+                    t.qvel[frames],
+                    t.body_pos[frames],
+                    align.delta_yaw,
+                    align.source,
+                    align.target,
+                )
+                for frames in (np.minimum(frame + k, last) for k in ahead)
+            ]
+        else:  # same width, one network code
+            refs = [np.zeros((qpos.shape[0], obs.REFERENCE_DIM * len(ahead)))]
         return np.concatenate(
             [
                 self.character_observation(idx),
                 obs.goal(qpos[:, 3:ROOT_QPOS], self.goals.velocity[idx]),
-                ref,
+                *refs,
             ],
             axis=1,
         ).astype(np.float32)

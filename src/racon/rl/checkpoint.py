@@ -26,7 +26,8 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file
 
 from racon.database.features import LOCOMOTION_V1
-from racon.env.observations import CONTROL_OBS_DIM, RETRIEVAL_OBS_DIM
+from racon.env.observations import RETRIEVAL_OBS_DIM, control_obs_dim
+from racon.env.racon_env import EnvConfig
 from racon.rl.experts import Controllers
 from racon.rl.networks import GaussianPolicy, RetrievalPolicy
 from racon.rl.rollout import ACTION_CLIP
@@ -48,6 +49,7 @@ ENV_FIELDS = (
     "max_turn_per_clip_rad",
     "fall_height_m",
     "max_ref_height_gap_m",
+    "reference_preview_frames",
 )
 
 
@@ -116,11 +118,12 @@ def _module_state(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, to
 
 def load_policy(
     path: str | Path,
-    control_dim: int = CONTROL_OBS_DIM,
+    control_dim: int | None = None,
     retrieval_dim: int = RETRIEVAL_OBS_DIM,
     num_actuators: int | None = None,
 ) -> Policy:
-    """Rebuild both policies from a checkpoint, or raise PolicyLoadError."""
+    """Rebuild both policies from a checkpoint, or raise PolicyLoadError. ``control_dim``
+    defaults to the width of the control observation the checkpoint was trained with."""
     path = Path(path)
     num_actuators = num_actuators or layout().num_dofs
     if not path.is_file():
@@ -145,6 +148,9 @@ def load_policy(
         hidden = [int(h) for h in cfg["policy_hidden"]]
         log_std = float(cfg["init_log_std"])
         env = cfg.get("env", {})
+        if control_dim is None:
+            preview = EnvConfig(reference_preview_frames=env.get("reference_preview_frames", ()))
+            control_dim = control_obs_dim(preview.reference_preview_frames)
         ctrl = GaussianPolicy(control_dim, num_actuators, hidden, log_std)
         retr_hidden = [int(h) for h in cfg.get("retrieval_hidden") or hidden]
         retr = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, retr_hidden, log_std + 0.5)

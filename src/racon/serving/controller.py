@@ -302,7 +302,9 @@ class Controller:
         return self._swap(source, load)
 
     def _load_file(self, path: str | Path) -> Policy:
-        return load_policy(path, self.control_dim, self.retrieval_dim, self.env.sim.nu)
+        # The control width is the checkpoint's own: a reference preview widens it, and the
+        # policy's settings bring the preview to this env (_apply_policy_settings).
+        return load_policy(path, retrieval_dim=self.retrieval_dim, num_actuators=self.env.sim.nu)
 
     def _swap(self, source: str, load) -> Policy:
         with self._load_lock:
