@@ -447,6 +447,39 @@ def test_a_bad_reference_preview_is_refused(bad):
         EnvConfig(reference_preview_frames=bad)
 
 
+def test_the_torque_limit_scale_scales_each_sims_own_limits():
+    """Each sim scales a copy of the humanoid (load_model's is shared), and the stronger
+    springs move a character further under the same saturating targets."""
+    from racon.rl.checkpoint import ENV_FIELDS
+    from racon.sim.batch import BatchSim, SimConfig
+    from racon.sim.humanoid import load_model
+
+    assert "torque_limit_scale" in ENV_FIELDS  # a loaded policy brings its limits
+    own = load_model().actuator_forcerange.copy()
+    plain = BatchSim(SimConfig(num_envs=1, threads=1))
+    strong = BatchSim(SimConfig(num_envs=1, threads=1, torque_limit_scale=2.0))
+    try:
+        np.testing.assert_allclose(strong.model.actuator_forcerange, own * 2.0)
+        np.testing.assert_array_equal(plain.model.actuator_forcerange, own)
+        np.testing.assert_array_equal(load_model().actuator_forcerange, own)
+        targets = np.full((1, plain.nu), 1.5)  # far from the pose: every spring at its limit
+        for sim in (plain, strong):
+            sim.reset(np.arange(1), load_model().qpos0[None], np.zeros((1, sim.nv)))
+            sim.step(targets)
+        assert np.abs(strong.qpos[0, 7:] - plain.qpos[0, 7:]).max() > 1e-3
+        strong.set_torque_limit_scale(1.0)
+        np.testing.assert_array_equal(strong.model.actuator_forcerange, own)
+    finally:
+        plain.close()
+        strong.close()
+
+
+@pytest.mark.parametrize("bad", [0.0, 0.2, 5, "2", True, None])
+def test_a_bad_torque_limit_scale_is_refused(bad):
+    with pytest.raises(ValueError, match="torque_limit_scale"):
+        EnvConfig(torque_limit_scale=bad)
+
+
 def test_falls_are_detected_and_reset(env):
     """Pushing the PD targets to their limits makes characters fall; they restart standing."""
     fell = np.zeros(8, dtype=bool)

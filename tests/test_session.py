@@ -263,6 +263,31 @@ def test_physics_mode_pushes_falls_and_no_nan(controller):
         controller.tick()
 
 
+def test_a_policy_brings_its_torque_limits_to_the_served_physics_and_takes_them_away(
+    controller,
+):
+    """torque_limit_scale lives in the physics model, not in what the env reads: the served
+    characters get the loaded policy's limits, and a policy without the setting the model's."""
+    from racon.sim.humanoid import load_model
+
+    own = load_model().actuator_forcerange.copy()
+    policy = random_policy(controller, hidden=(32, 32))
+    strong = dataclasses.replace(policy, env_settings={"torque_limit_scale": 1.5})
+    s = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    try:
+        controller.policy = strong
+        controller.tick()
+        np.testing.assert_allclose(controller.env.sim.model.actuator_forcerange, own * 1.5)
+        controller.policy = policy
+        controller.tick()
+        np.testing.assert_allclose(controller.env.sim.model.actuator_forcerange, own)
+        np.testing.assert_array_equal(load_model().actuator_forcerange, own)  # shared model
+    finally:
+        controller.policy = None
+        controller.close(s)
+        controller.tick()
+
+
 class _Recording:
     """A stand-in that passes every call on and records the batch size of each call to the
     methods named, by method."""

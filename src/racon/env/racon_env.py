@@ -101,6 +101,11 @@ class EnvConfig:
     # in the clip only as the clip makes it (docs/training.md, session 30). (): the paper's
     # observation. Changes the control observation's width, so a model keeps its own.
     reference_preview_frames: tuple[int, ...] = ()
+    # Every actuator's torque limit (the humanoid's forcerange, DeepMimic's) times this: the
+    # shipped controllers work at their limits much of the time, and stronger actuators
+    # turned the shipped policy's velocity sooner (docs/training.md, session 32). 1: the
+    # humanoid as modelled. The physics changes, so a model keeps its own.
+    torque_limit_scale: float = 1.0
     # A config or checkpoint that names only some scales keeps the defaults of the others.
     ref_scales: dict = field(default_factory=lambda: dict(REF_SCALES))
     goals: GoalConfig = field(default_factory=GoalConfig)
@@ -181,6 +186,10 @@ class EnvConfig:
                 f"{obs.MAX_PREVIEW_FRAMES} frames ahead, not {list(preview)}"
             )
         self.reference_preview_frames = preview
+        scale = self.torque_limit_scale
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0.25 <= scale <= 4:
+            raise ValueError(f"torque_limit_scale must be a number from 0.25 to 4, not {scale!r}")
+        self.torque_limit_scale = float(scale)
 
 
 @dataclass
@@ -287,7 +296,13 @@ class RaconEnv:
         self.rng = np.random.default_rng(seed)
         self.table = FrameTable([databases[n] for n in config.databases])
         self.retriever = retriever
-        self.sim = BatchSim(SimConfig(num_envs=config.num_envs, threads=config.threads))
+        self.sim = BatchSim(
+            SimConfig(
+                num_envs=config.num_envs,
+                threads=config.threads,
+                torque_limit_scale=config.torque_limit_scale,
+            )
+        )
         self.n = config.num_envs
         self.max_steps = round(config.episode_s * self.sim.config.control_hz)
         probs = np.asarray(config.database_probs, dtype=float)

@@ -50,6 +50,7 @@ ENV_FIELDS = (
     "fall_height_m",
     "max_ref_height_gap_m",
     "reference_preview_frames",
+    "torque_limit_scale",
 )
 
 

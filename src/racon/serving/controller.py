@@ -326,6 +326,8 @@ class Controller:
         extra = policy.env_settings if policy is not None else {}
         for key, base in self._base_env.items():
             setattr(self.env.cfg, key, type(base)(extra.get(key, base)))
+        # The one setting that lives in the physics model rather than in the env's reads.
+        self.env.sim.set_torque_limit_scale(self.env.cfg.torque_limit_scale)
         self._applied = policy
 
     # --- the step (one thread) -----------------------------------------------------------

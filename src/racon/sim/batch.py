@@ -8,6 +8,7 @@ observations is done per character afterwards.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import mujoco
@@ -25,11 +26,15 @@ class SimConfig:
     num_envs: int = 256
     control_hz: float = CONTROL_HZ
     threads: int = 2
+    torque_limit_scale: float = 1.0  # every actuator's forcerange times this
 
 
 class BatchSim:
     def __init__(self, config: SimConfig, model: mujoco.MjModel | None = None) -> None:
-        self.model = model or load_model()
+        # A copy: load_model's is cached and shared, and the torque limits are set per sim.
+        self.model = copy.copy(model or load_model())
+        self._forcerange = self.model.actuator_forcerange.copy()
+        self.set_torque_limit_scale(config.torque_limit_scale)
         self.config = config
         self.substeps = round(1.0 / (config.control_hz * self.model.opt.timestep))
         if abs(self.substeps * self.model.opt.timestep * config.control_hz - 1.0) > 1e-6:
@@ -47,6 +52,11 @@ class BatchSim:
         self._out_state = np.empty((self.num, self.substeps, nstate))
         nb = self.model.nbody - 1
         self.body_pos = np.zeros((self.num, nb, 3))
+
+    def set_torque_limit_scale(self, scale: float) -> None:
+        """Every actuator's torque limit set to ``scale`` times the model's own."""
+        self.torque_limit_scale = scale
+        self.model.actuator_forcerange[:] = self._forcerange * scale
 
     @property
     def qpos(self) -> np.ndarray:
