@@ -55,7 +55,6 @@ class BatchSim:
 
     def set_torque_limit_scale(self, scale: float) -> None:
         """Every actuator's torque limit set to ``scale`` times the model's own."""
-        self.torque_limit_scale = scale
         self.model.actuator_forcerange[:] = self._forcerange * scale
 
     @property
