@@ -4,7 +4,9 @@
 # and a smaller retrieval policy. Since session 13 (racon_pb5d): PD
 # targets at half the reference's next pose plus 0.8 rad per unit action, which stays up
 # sooner per sample than targets on the pose (docs/training.md, sessions 11-13). Since
-# session 17, speed-balanced episode starts.
+# session 17, speed-balanced episode starts. The model shipped since session 35 is staged
+# from this config with env.torque_limit_scale=1.5 in every stage (models/racon/README.md);
+# the ablations and baselines use the humanoid as modelled, as this file does.
 name: racon
 env:
   num_envs: 256
@@ -13,7 +15,7 @@ env:
   databases: [locomotion, cartwheel]
   database_probs: [0.8, 0.2]
   learnable_retriever: true
-  # Since session 17 (racon_sb, the shipped model): episode starts drawn evenly over 0.5 m/s
+  # Since session 17 (racon_sb, shipped in sessions 19-26): episode starts drawn evenly over 0.5 m/s
   # speed bands, so fast starts (where most falls were) are trained as often as walking.
   spawn_speed_balanced: true
   goals:
