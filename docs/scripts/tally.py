@@ -9,7 +9,8 @@ switched-to segment (cartwheel, zombie) and after switching back, out of the cha
 alive at the switch. With ``--speeds``, a second table per folder: by band of asked speed,
 the speed the characters and their references held once settled (3 s after a goal change,
 results since session 29), the MVE by time since the last goal change, and (results since
-session 30) the median time the turns took, the characters' and their references'.
+session 30) the median time the turns took, the characters' and their references'; for
+the reversals course, the falls after a reversal per band of speed.
 """
 
 from __future__ import annotations
@@ -120,6 +121,49 @@ def turn_rows(results: list[dict]) -> list[str]:
     return rows
 
 
+# The bands session 28 reported the reversals course in (its speeds lie in 1-3.5 m/s).
+REVERSAL_BANDS = ((1.0, 2.0), (2.0, 2.75), (2.75, 3.5))
+
+
+def reversal_rows(results: list[dict]) -> list[str]:
+    """Markdown rows for the reversals course: per band of the episode's speed, the
+    reversals reached alive and the falls after one, and the falls before the first. The
+    course is rebuilt from each result's seed (the JSON keeps the falls, not the goals)."""
+    from racon.eval.courses import reversals
+
+    reached, fell, at_start = [0] * len(REVERSAL_BANDS), [0] * len(REVERSAL_BANDS), 0
+    for r in results:
+        course = reversals(r["episodes"], r["seconds"], seed=r["seed"])
+        fall_at = {f["episode"]: f["at_s"] for f in r["falls"]}
+        steps_per_s = course.speed.shape[0] / r["seconds"]
+        for e in range(r["episodes"]):
+            speed = course.speed[0, e]
+            band = next(
+                i
+                for i, (_, hi) in enumerate(REVERSAL_BANDS)
+                if speed < hi or i == len(REVERSAL_BANDS) - 1
+            )
+            times = [
+                (t + 1) / steps_per_s
+                for t in range(course.direction.shape[0] - 1)
+                if course.direction[t + 1, e] != course.direction[t, e]
+            ]
+            fall = fall_at.get(e)
+            reached[band] += sum(1 for t in times if fall is None or fall > t)
+            if fall is not None:
+                if times and fall > times[0]:
+                    fell[band] += 1
+                else:
+                    at_start += 1
+    rows = ["| speed (m/s) | reversals reached | falls after one |", "| --- | --- | --- |"]
+    rows += [
+        f"| {lo:g}–{hi:g} | {n} | {f} |"
+        for (lo, hi), n, f in zip(REVERSAL_BANDS, reached, fell, strict=True)
+    ]
+    rows.append(f"| before the first reversal | | {at_start} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+", type=Path)
@@ -152,10 +196,12 @@ def main() -> None:
             if args.speeds:
                 tables.append((folder.name, course_results))
     for name, course_results in tables:
+        print(f"\n{name} ({course_results[0]['course']}):\n")
+        if course_results[0]["course"] == "reversals":
+            print("\n".join(reversal_rows(course_results)) + "\n")
         if not all("mve_after_goal_change" in r for r in course_results):
             print(f"{name}: some results predate session 29, no settled speeds", file=sys.stderr)
             continue
-        print(f"\n{name} ({course_results[0]['course']}):\n")
         print("\n".join(speed_rows(course_results)))
         if all("turn_response_s" in r for r in course_results):
             print()
