@@ -470,7 +470,7 @@ def test_a_rollout_does_not_bootstrap_where_a_character_left_its_reference():
     from racon.env.observations import CONTROL_OBS_DIM
     from racon.env.racon_env import EnvConfig, RaconEnv
     from racon.retrieval.retriever import local_retriever
-    from racon.rl.experts import Controllers
+    from racon.rl.experts import Controllers, Retrievers
     from racon.rl.networks import GaussianPolicy, RetrievalPolicy
     from racon.rl.rollout import collect_rollout
 
@@ -486,7 +486,11 @@ def test_a_rollout_does_not_bootstrap_where_a_character_left_its_reference():
         ctrl = GaussianPolicy(CONTROL_OBS_DIM, 28, [16], -1.0)
         retr = RetrievalPolicy(RETRIEVAL_OBS_DIM, 24, [16], -1.0)
         roll = collect_rollout(
-            env, Controllers([ctrl], []), retr, horizon=6, learnable_retriever=True
+            env,
+            Controllers([ctrl], []),
+            Retrievers([retr], []),
+            horizon=6,
+            learnable_retriever=True,
         )
     finally:
         env.close()

@@ -32,9 +32,11 @@ def build_policies(cfg: TrainConfig, obs_r: int, obs_c: int, act_c: int):
 
 def check_distributed(cfg: TrainConfig) -> None:
     """Refuse what the distributed trainer cannot run, before anything starts."""
-    if cfg.controller_experts:
-        # Workers receive one controller's weights (codec.POLICY_MODULES).
-        raise ValueError("controller_experts is not supported by the distributed trainer")
+    for name in ("controller_experts", "retrieval_experts"):
+        if getattr(cfg, name):
+            # Workers receive one controller's and one retrieval policy's weights
+            # (codec.POLICY_MODULES).
+            raise ValueError(f"{name} is not supported by the distributed trainer")
 
 
 class Learner:

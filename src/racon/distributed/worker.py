@@ -30,7 +30,7 @@ from racon.distributed.errors import BadRollout, TrainerUnavailable, UnknownWork
 from racon.distributed.learner import build_policies
 from racon.retrieval.retriever import local_retriever
 from racon.rl import train as rl_train
-from racon.rl.experts import Controllers
+from racon.rl.experts import Controllers, Retrievers
 from racon.rl.rollout import collect_rollout
 
 log = logging.getLogger(__name__)
@@ -196,7 +196,7 @@ class RolloutWorker:
         roll = collect_rollout(
             self.env,
             Controllers([self.ctrl], []),
-            self.retr,
+            Retrievers([self.retr], []),
             self.cfg.horizon,
             self.cfg.env.learnable_retriever,
         )

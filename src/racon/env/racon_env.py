@@ -603,6 +603,10 @@ class RaconEnv:
         """(N,) the name of the database of the reference each character follows."""
         return np.asarray(self.table.names)[self.reference_databases(idx)]
 
+    def query_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        """(N,) the name of the database each character's retrievals query."""
+        return np.asarray(self.table.names)[self.db_index[idx]]
+
     def acting_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """(N,) the name of the database whose controller acts for each character: its
         reference's, or during a hold (controller_hold_s_by_database) the one it left."""

@@ -112,7 +112,10 @@ def run_course(
         rec.tilt_deg[t] = tilt_from_upright_deg(sim.qpos[:, 3:ROOT_QPOS])
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
-        env.retrieve(*policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag))
+        queried = env.query_database_names()
+        env.retrieve(
+            *policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag, queried)
+        )
         action = policy.control_actions(env.control_observation(), env.acting_database_names())
         ref_qpos, ref_qvel, _ = env.reference_state(1)
         rec.reference[t] = ref_qvel[:, :2]

@@ -28,7 +28,7 @@ from safetensors.torch import load_file
 from racon.database.features import LOCOMOTION_V1
 from racon.env.observations import RETRIEVAL_OBS_DIM, control_obs_dim
 from racon.env.racon_env import EnvConfig
-from racon.rl.experts import Controllers
+from racon.rl.experts import Controllers, Retrievers
 from racon.rl.networks import GaussianPolicy, RetrievalPolicy
 from racon.rl.rollout import ACTION_CLIP
 from racon.sim.humanoid import layout
@@ -83,17 +83,32 @@ class Policy:
     trained: dict = field(default_factory=dict)
     # Controllers of their own for some databases' references (TrainConfig.controller_experts).
     experts: dict[str, GaussianPolicy] = field(default_factory=dict)
+    # Retrieval policies of their own for some databases' queries (retrieval_experts).
+    retrieval_experts: dict[str, RetrievalPolicy] = field(default_factory=dict)
 
     @torch.inference_mode()
     def retrieval_actions(
-        self, obs: np.ndarray, rng: np.random.Generator, flag: str = "sample"
+        self,
+        obs: np.ndarray,
+        rng: np.random.Generator,
+        flag: str = "sample",
+        databases: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Log-weights (N, 24), the means, and retrieve flags (N,) bool: drawn from ``rng``
-        (``flag="sample"``), or ``p > 0.5`` (``"mode"``, how evaluations ran before)."""
+        (``flag="sample"``), or ``p > 0.5`` (``"mode"``, how evaluations ran before).
+        ``databases`` (N,) names the database each character queries, which picks its
+        retrieval policy when the policy has retrieval experts (required then)."""
         if flag not in FLAG_RULES:
             raise ValueError(f"unknown retrieve-flag rule {flag!r} (known: {FLAG_RULES})")
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        log_w, p = self.retr.acting(x)
+        if not self.retrieval_experts:
+            log_w, p = self.retr.acting(x)
+        elif databases is None:
+            raise ValueError(f"{self.version} has a retrieval policy per database: name each one")
+        else:
+            experts = self.retrieval_experts
+            retrievers = Retrievers([self.retr, *experts.values()], list(experts))
+            log_w, p = retrievers.acting(x, retrievers.experts(np.asarray(databases)))
         p = p.numpy()
         return log_w.numpy(), (p > 0.5) if flag == "mode" else (rng.random(len(p)) < p)
 
@@ -161,17 +176,23 @@ def load_policy(
         for name in cfg.get("controller_experts", []):
             experts[str(name)] = GaussianPolicy(control_dim, num_actuators, hidden, log_std)
             experts[str(name)].load_state_dict(_module_state(tensors, f"ctrl@{name}"), strict=True)
+        retrieval_experts = {}
+        for name in cfg.get("retrieval_experts", []):
+            policy = RetrievalPolicy(retrieval_dim, LOCOMOTION_V1.width, retr_hidden, log_std + 0.5)
+            policy.load_state_dict(_module_state(tensors, f"retr@{name}"), strict=True)
+            retrieval_experts[str(name)] = policy
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise PolicyLoadError(f"{path}: does not fit this controller ({exc})") from exc
     for name, mod in (
         ("ctrl", ctrl),
         ("retr", retr),
         *((f"ctrl@{n}", e) for n, e in experts.items()),
+        *((f"retr@{n}", e) for n, e in retrieval_experts.items()),
     ):
         for key, value in mod.state_dict().items():
             if value.is_floating_point() and not torch.isfinite(value).all():
                 raise PolicyLoadError(f"{path}: {name}.{key} holds NaN or infinite values")
-    for mod in (ctrl, retr, *experts.values()):
+    for mod in (ctrl, retr, *experts.values(), *retrieval_experts.values()):
         mod.eval()
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
     version = f"{cfg.get('name', path.parent.name)}@{meta.get('iteration', '?')}:{digest}"
@@ -184,6 +205,7 @@ def load_policy(
         env_settings=settings,
         trained=_training_progress(meta),
         experts=experts,
+        retrieval_experts=retrieval_experts,
     )
 
 

@@ -1,12 +1,15 @@
-"""Controllers per database (``TrainConfig.controller_experts``): routing rows to them.
+"""Policies per database (``TrainConfig.controller_experts``, ``retrieval_experts``):
+routing rows to them.
 
-The project's extension, not the paper's: the paper trains one controller for every
-database. Here some databases' references can get a controller of their own, and each row
-of a batch acts with the controller of the database its reference comes from; every other
-database (including those registered while serving) uses the first. Training a second
-database then leaves the first controller's weights alone: with one network for both,
-every schedule that trained cartwheels after walking lost running (docs/training.md,
-sessions 23-25).
+The project's extension, not the paper's: the paper trains one controller and one
+retrieval policy for every database. Here some databases can get a policy of their own,
+and each row of a batch acts with the policy of its database: a controller by the database
+its reference comes from, a retrieval policy by the database it queries. Every other
+database (including those registered while serving) uses the first. Training one database
+then leaves the first policy's weights alone: with one controller for both, every schedule
+that trained cartwheels after walking lost running (docs/training.md, sessions 23-25), and
+with one retrieval policy, training it for the stick cost the cartwheel switches (session
+35).
 """
 
 from __future__ import annotations
@@ -53,14 +56,16 @@ def routed(modules: Sequence[Callable], x: torch.Tensor, experts: np.ndarray):
     return out
 
 
-class Controllers:
-    """The controller policies of a run: the first for every database not named, then one
-    per name of ``expert_databases``."""
+class Experts:
+    """The policies of one kind in a run: the first for every database not named, then one
+    per name of ``expert_databases``. Each has ``sample(obs) -> (actions, log_prob)``."""
+
+    kind = "policies"
 
     def __init__(self, policies: Sequence[torch.nn.Module], expert_databases: Sequence[str]):
         if len(policies) != len(expert_databases) + 1:
             raise ValueError(
-                f"{len(policies)} controllers for {len(expert_databases)} expert databases"
+                f"{len(policies)} {self.kind} for {len(expert_databases)} expert databases"
             )
         self.policies = list(policies)
         self.expert_databases = list(expert_databases)
@@ -69,20 +74,39 @@ class Controllers:
         return expert_index(self.expert_databases, databases)
 
     def sample(self, obs: torch.Tensor, experts: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Actions drawn from each row's controller, and their log-probabilities."""
+        """Actions drawn from each row's policy, and their log-probabilities."""
         parts = groups(experts, len(self.policies))
+        if len(parts) == 1:
+            return self.policies[parts[0][0]].sample(obs[parts[0][1]])
         act = logp = None
         for k, rows in parts:
-            dist = self.policies[k].distribution(obs[rows])
-            a = dist.sample()
-            lp = dist.log_prob(a).sum(-1)
-            if len(parts) == 1:
-                return a, lp
+            a, lp = self.policies[k].sample(obs[rows])
             if act is None:
                 act, logp = a.new_empty((obs.shape[0], a.shape[1])), lp.new_empty(obs.shape[0])
             act[rows], logp[rows] = a, lp
         return act, logp
 
+
+class Controllers(Experts):
+    kind = "controllers"
+
     def mean(self, obs: torch.Tensor, experts: np.ndarray) -> torch.Tensor:
         """Each row's controller's mean action (no exploration noise)."""
         return routed([lambda x, p=p: p.mean(p.norm(x)) for p in self.policies], obs, experts)
+
+
+class Retrievers(Experts):
+    kind = "retrieval policies"
+
+    def acting(self, obs: torch.Tensor, experts: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each row's retrieval policy's log-weight means (N, W) and retrieve probability (N,)."""
+
+        def both(policy):
+            def run(x):
+                log_w, p = policy.acting(x)
+                return torch.cat([log_w, p[:, None]], dim=1)
+
+            return run
+
+        out = routed([both(p) for p in self.policies], obs, experts)
+        return out[:, :-1], out[:, -1]

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from racon.env.racon_env import RaconEnv
-from racon.rl.experts import Controllers
+from racon.rl.experts import Controllers, Retrievers
 
 REF_TERMS = (
     "ref_height",
@@ -35,6 +35,7 @@ STEP_KEYS = (
     "fake",
     "fake_db",
     "acting_db",
+    "query_db",
     "goal",
     "goal_retrieved",
     *REF_TERMS,
@@ -49,25 +50,26 @@ ACTION_CLIP = 3.0
 
 @torch.no_grad()
 def collect_rollout(
-    env: RaconEnv, ctrl: Controllers, retr, horizon: int, learnable_retriever: bool
+    env: RaconEnv, ctrl: Controllers, retr: Retrievers, horizon: int, learnable_retriever: bool
 ) -> dict:
     """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons.
     ``acting_db`` is the database whose controller acted at each control step: its
-    reference's, or during a hold the one the reference left (``RaconEnv.acting_db``)."""
+    reference's, or during a hold the one the reference left (``RaconEnv.acting_db``);
+    ``query_db`` the database its retrieval policy queried (``RaconEnv.db_index``)."""
+    names = np.asarray(env.table.names)
     buf: dict[str, list] = {k: [] for k in STEP_KEYS}
     ended: list[int] = []
     reasons = dict.fromkeys(REASONS, 0)
     for _ in range(horizon):
         obs_r = env.retrieval_observation()
-        act_r, logp_r = retr.sample(torch.from_numpy(obs_r))
+        query_db = env.db_index.copy()
+        act_r, logp_r = retr.sample(torch.from_numpy(obs_r), retr.experts(names[query_db]))
         a_r = act_r.numpy()
         retr_acted = env.retrieval_policy_acts()
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
         obs_c = env.control_observation()
         acting_db = env.acting_db.copy()
-        act_c, logp_c = ctrl.sample(
-            torch.from_numpy(obs_c), ctrl.experts(np.asarray(env.table.names)[acting_db])
-        )
+        act_c, logp_c = ctrl.sample(torch.from_numpy(obs_c), ctrl.experts(names[acting_db]))
         res = env.step(np.clip(act_c.numpy(), -ACTION_CLIP, ACTION_CLIP))
         step = {
             "obs_r": obs_r,
@@ -83,6 +85,7 @@ def collect_rollout(
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
             "acting_db": acting_db,
+            "query_db": query_db,
             "retrieved": res.retrieved,
             "retr_acted": retr_acted,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},

@@ -30,7 +30,7 @@ from racon.env.racon_env import EnvConfig, RaconEnv, by_database_values
 from racon.retrieval.retriever import local_retriever
 from racon.rl.averaging import update_average
 from racon.rl.discriminator import discriminator_loss, prior_reward, widen_inputs
-from racon.rl.experts import Controllers, groups, routed
+from racon.rl.experts import Controllers, Retrievers, groups, routed
 from racon.rl.networks import Critic, Discriminator, GaussianPolicy, RetrievalPolicy
 from racon.rl.ppo import PPOConfig, explained_variance, gae, ppo_update, scheduled_lr
 from racon.rl.rollout import REF_TERMS, bootstrap_states, collect_rollout
@@ -101,7 +101,12 @@ class TrainConfig:
     # extension (racon.rl.experts): a run continued from a checkpoint without one starts it
     # as a copy of the first controller, which then trains only on the other databases.
     controller_experts: list = field(default_factory=list)
-    # Policies kept as they are (by checkpoint name: ctrl, retr, ctrl@DATABASE): they act in
+    # Databases whose queries get a retrieval policy (and critic) of their own, started the
+    # same way: the locomotion queries can then learn for the stick while the cartwheel
+    # retrievals stay as they were (one shared policy cost them: docs/training.md, session 35).
+    retrieval_experts: list = field(default_factory=list)
+    # Policies kept as they are (by checkpoint name: ctrl, retr, ctrl@DATABASE,
+    # retr@DATABASE): they act in
     # the rollouts, but neither they, their critics nor their observation statistics change.
     # A stage that trains one database's expert can so keep the running of the controller
     # it started from (one run's running varies by 0.13 m/s: docs/training.md, session 26).
@@ -135,6 +140,7 @@ class TrainConfig:
             ("env.max_ref_tilt_gap_deg_by_database", self.env.max_ref_tilt_gap_deg_by_database),
             ("gamma_by_database", self.gamma_by_database),
             ("controller_experts", self.controller_experts),
+            ("retrieval_experts", self.retrieval_experts),
         ):
             untrained = set(names) - set(self.env.databases)
             if untrained:
@@ -142,9 +148,12 @@ class TrainConfig:
                     f"{name} names databases not trained on: {', '.join(sorted(untrained))}"
                     f" (env.databases: {', '.join(self.env.databases)})"
                 )
-        if len(set(self.controller_experts)) != len(self.controller_experts):
-            raise ValueError(f"controller_experts repeats a name: {self.controller_experts}")
+        for name in ("controller_experts", "retrieval_experts"):
+            names = getattr(self, name)
+            if len(set(names)) != len(names):
+                raise ValueError(f"{name} repeats a name: {names}")
         policies = {"ctrl", "retr", *(f"ctrl@{name}" for name in self.controller_experts)}
+        policies |= {f"retr@{name}" for name in self.retrieval_experts}
         unknown = set(self.frozen) - policies
         if unknown:
             raise ValueError(
@@ -153,6 +162,8 @@ class TrainConfig:
             )
         if self.controller_experts and self.ema_decay is not None:
             raise ValueError("ema_decay averages one controller, not controller_experts")
+        if self.retrieval_experts and self.ema_decay is not None:
+            raise ValueError("ema_decay averages one retrieval policy, not retrieval_experts")
         if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
             raise ValueError(
                 f"ema_decay must lie between 0 and 1 (or be null), not {self.ema_decay}"
@@ -289,6 +300,15 @@ class Trainer:
             for p, c in zip(self.ctrls[1:], self.ctrl_critics[1:], strict=True)
         ]
         self.controllers = Controllers(self.ctrls, experts)
+        queried = cfg.retrieval_experts
+        r_hidden = cfg.retrieval_hidden or cfg.critic_hidden
+        self.retrs = [self.retr, *(retrieval_policy(cfg, r_dim) for _ in queried)]
+        self.retr_critics = [self.retr_critic, *(Critic(r_dim, r_hidden, scaled) for _ in queried)]
+        self.opt_retrs = [self.opt_retr] + [
+            torch.optim.Adam([*p.parameters(), *c.parameters()], lr=cfg.ppo.lr)
+            for p, c in zip(self.retrs[1:], self.retr_critics[1:], strict=True)
+        ]
+        self.retrievers = Retrievers(self.retrs, queried)
         # The averaged policies start as copies (drawing no random numbers, so a run with
         # them is the same run as one without).
         self.averaged = (
@@ -315,22 +335,31 @@ class Trainer:
         }
 
     def _expert_modules(self) -> dict[str, torch.nn.Module]:
-        """The expert controllers and critics, named ctrl@DATABASE and ctrl_critic@DATABASE."""
+        """The expert policies and critics, named ctrl@DATABASE, ctrl_critic@DATABASE,
+        retr@DATABASE and retr_critic@DATABASE."""
         out: dict[str, torch.nn.Module] = {}
-        for name, policy, critic in zip(
-            self.cfg.controller_experts, self.ctrls[1:], self.ctrl_critics[1:], strict=True
-        ):
-            out[f"ctrl@{name}"], out[f"ctrl_critic@{name}"] = policy, critic
+        for label, names, policies, critics in self._expert_kinds():
+            for name, policy, critic in zip(names, policies[1:], critics[1:], strict=True):
+                out[f"{label}@{name}"], out[f"{label}_critic@{name}"] = policy, critic
         return out
 
+    def _expert_kinds(self):
+        """(label, expert databases, policies, critics) of the controllers and retrievers."""
+        cfg = self.cfg
+        return (
+            ("ctrl", cfg.controller_experts, self.ctrls, self.ctrl_critics),
+            ("retr", cfg.retrieval_experts, self.retrs, self.retr_critics),
+        )
+
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        experts = zip(self.cfg.controller_experts, self.opt_ctrls[1:], strict=True)
-        return {
-            "ctrl": self.opt_ctrl,
-            "retr": self.opt_retr,
-            "disc": self.opt_disc,
-            **{f"ctrl@{name}": opt for name, opt in experts},
-        }
+        cfg = self.cfg
+        out = {"ctrl": self.opt_ctrl, "retr": self.opt_retr, "disc": self.opt_disc}
+        for label, names, opts in (
+            ("ctrl", cfg.controller_experts, self.opt_ctrls),
+            ("retr", cfg.retrieval_experts, self.opt_retrs),
+        ):
+            out.update({f"{label}@{name}": o for name, o in zip(names, opts[1:], strict=True)})
+        return out
 
     def save(self, name: str = "last") -> Path:
         path = self._write_weights(self.run_dir / f"{name}.safetensors")
@@ -433,13 +462,15 @@ class Trainer:
         if not changed:
             return
         # Each critic restarts when a database it learns from has another discount now.
-        experts = set(cfg.controller_experts)
-        learns_from = [(self.ctrl_critic, set(names) - experts)]
-        learns_from += [
-            (c, {n}) for n, c in zip(cfg.controller_experts, self.ctrl_critics[1:], strict=True)
-        ]
         acting = set(names) - set(cfg.env.fixed_retrieval_databases)
-        learns_from.append((self.retr_critic, acting if cfg.env.learnable_retriever else set()))
+        learns_from = []
+        for label, experts, _, critics in self._expert_kinds():
+            # The retrieval critics learn from the databases their policies act on.
+            own = (
+                set(names) if label == "ctrl" else acting if cfg.env.learnable_retriever else set()
+            )
+            learns_from.append((critics[0], own - set(experts)))
+            learns_from += [(c, own & {n}) for n, c in zip(experts, critics[1:], strict=True)]
         for critic, databases in learns_from:
             if critic.value_norm is not None and databases & changed:
                 critic.value_norm.count.zero_()
@@ -454,7 +485,7 @@ class Trainer:
 
     def set_learning_rate(self) -> float:
         lr = scheduled_lr(self.cfg.ppo, self.progress())
-        for opt in (*self.opt_ctrls, self.opt_retr):
+        for opt in (*self.opt_ctrls, *self.opt_retrs):
             for group in opt.param_groups:
                 group["lr"] = lr
         return lr
@@ -465,7 +496,7 @@ class Trainer:
         return collect_rollout(
             self.env,
             self.controllers,
-            self.retr,
+            self.retrievers,
             self.cfg.horizon,
             self.cfg.env.learnable_retriever,
         )
@@ -493,23 +524,25 @@ class Trainer:
         ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
         r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
-        # Which controller acted at each step: its reference's database's, or a held one.
-        experts = self.controllers.experts(np.asarray(self.env.table.names)[roll["acting_db"]])
-        one_retrieval_policy = np.zeros_like(experts)
+        # Which controller acted at each step: its reference's database's, or a held one;
+        # which retrieval policy: the queried database's.
+        names = np.asarray(self.env.table.names)
+        experts = self.controllers.experts(names[roll["acting_db"]])
+        queried = self.retrievers.experts(names[roll["query_db"]])
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs
         # there would train it on noise (env.fixed_retrieval_databases).
         ctrl = self.ctrls, self.ctrl_critics, self.opt_ctrls
         parts = [("ctrl", *ctrl, "c", r_ctrl, None, experts)]
         if cfg.env.learnable_retriever:
-            retr = [self.retr], [self.retr_critic], [self.opt_retr]
+            retr = self.retrs, self.retr_critics, self.opt_retrs
             acted = flat(roll["retr_acted"])
-            parts.append(("retr", *retr, "r", r_retr, acted, one_retrieval_policy))
+            parts.append(("retr", *retr, "r", r_retr, acted, queried))
         # Observation statistics from this rollout, before the update uses them: each
         # expert's from the steps it acted in.
         for label, policies, critics, key, expert in (
             ("ctrl", self.ctrls, self.ctrl_critics, "c", experts),
-            ("retr", [self.retr], [self.retr_critic], "r", one_retrieval_policy),
+            ("retr", self.retrs, self.retr_critics, "r", queried),
         ):
             x = flat(roll[f"obs_{key}"])
             for k, rows in groups(expert.reshape(-1), len(policies)):
@@ -623,8 +656,9 @@ class Trainer:
 
     def _policy_name(self, label: str, k: int) -> str:
         """The checkpoint name of the k-th policy of ``label`` (ctrl, retr): ctrl@DATABASE
-        for the controller of the k-th expert database."""
-        return label if k == 0 else f"{label}@{self.cfg.controller_experts[k - 1]}"
+        or retr@DATABASE for the policy of its k-th expert database."""
+        experts = self.cfg.controller_experts if label == "ctrl" else self.cfg.retrieval_experts
+        return label if k == 0 else f"{label}@{experts[k - 1]}"
 
     def _real(self, count: int, db_index: int | None = None) -> torch.Tensor:
         real = self.env.table.real_triplets(self.rng, count, db_index)

@@ -503,7 +503,9 @@ class Controller:
         flags = np.zeros(self.capacity, dtype=bool)
         if idx.size:
             log_w[idx], flags[idx] = policy.retrieval_actions(
-                self.env.retrieval_observation(idx), self.rng
+                self.env.retrieval_observation(idx),
+                self.rng,
+                databases=self.env.query_database_names(idx),
             )
         return log_w, flags
 
