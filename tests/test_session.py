@@ -302,10 +302,36 @@ class _Recording:
             return attr
 
         def call(*args, **kw):
-            self.sizes[name].append(self.size_of[name](*args))
+            self.sizes[name].append(self.size_of[name](*args, **kw))
             return attr(*args, **kw)
 
         return call
+
+
+def test_a_policy_with_a_retrieval_policy_per_database_queries_by_each_goals_database(
+    controller,
+):
+    """A checkpoint trained with retrieval_experts: each character's query is weighted by
+    the retrieval policy of the database its goal names, which it searches."""
+    from racon.env.observations import RETRIEVAL_OBS_DIM
+    from racon.rl.networks import RetrievalPolicy
+
+    policy = random_policy(controller, hidden=(32, 32))
+    expert = RetrievalPolicy(RETRIEVAL_OBS_DIM, features.LOCOMOTION_V1.width, [32], -1.0).eval()
+    policy = dataclasses.replace(policy, retrieval_experts={"zombie": expert})
+    recording = _Recording(policy, retrieval_actions=lambda obs, rng, databases: list(databases))
+    controller.policy = recording
+    a = controller.open(GoalInput(direction_rad=0.0, speed_mps=1.0, database="zombie"))
+    b = controller.open(GoalInput(direction_rad=1.0, speed_mps=1.0, database="cartwheel"))
+    try:
+        for _ in range(3):
+            controller.tick()
+        by_slot = [db for _, db in sorted([(a.slot, "zombie"), (b.slot, "cartwheel")])]
+        assert recording.sizes["retrieval_actions"] == [by_slot] * 3
+    finally:
+        for s in (a, b):
+            controller.close(s)
+        controller.tick()
 
 
 def test_a_policy_with_a_controller_per_database_acts_by_each_references_database(controller):
@@ -356,12 +382,12 @@ def test_physics_mode_steps_and_queries_for_the_characters_with_a_session_only(
         parked = np.flatnonzero(~controller.active)
         start = sim.state[s.slot].copy()
         controller.retriever.calls.clear()
-        physics = _Recording(sim._runner, rollout=lambda model, datas, state, *_: len(state))
+        physics = _Recording(sim._runner, rollout=lambda model, datas, start, *_, **__: len(start))
         monkeypatch.setattr(sim, "_runner", physics)
         policies = _Recording(
             policy,
             control_actions=lambda obs, databases: len(obs),
-            retrieval_actions=lambda obs, rng: len(obs),
+            retrieval_actions=lambda obs, rng, databases: len(obs),
         )
         controller.policy = policies
         for _ in range(10):
