@@ -700,7 +700,8 @@ def test_switching_to_a_fixed_retriever_database_retrieves_from_it_at_once():
 @pytest.mark.parametrize(("hold_s", "held_steps"), [(None, 0), (0.1, 3)])
 def test_the_controller_of_a_database_left_keeps_acting_for_its_hold(hold_s, held_steps):
     """After the reference leaves cartwheel, cartwheel's controller acts for the hold's
-    steps (0.1 s: 3 at 30 Hz), then the walking one; without a hold, at once."""
+    steps (0.1 s: 3 at 30 Hz), then the walking one; without a hold, at once. Cartwheel's
+    retrieval policy weights the queries while its held controller acts."""
     settings = {"controller_hold_s_by_database": {"cartwheel": hold_s}} if hold_s else {}
     e = _cartwheel_on_the_fixed_retriever(num_envs=1, cartwheel_share=1.0, interval=2, **settings)
     try:
@@ -709,8 +710,9 @@ def test_the_controller_of_a_database_left_keeps_acting_for_its_hold(hold_s, hel
         assert e.acting_database_names().tolist() == ["cartwheel"]
         e.step(np.zeros((1, 28)))
         e.db_index[:] = 0  # switched to locomotion: the cartwheel reference plays out
-        references, acting = [], []
+        references, acting, retrieving = [], [], []
         for _ in range(8):
+            retrieving.append(str(e.retrieving_database_names()[0]))
             e.retrieve(asked, np.ones(1))
             references.append(str(e.reference_database_names()[0]))
             acting.append(str(e.acting_database_names()[0]))
@@ -719,6 +721,8 @@ def test_the_controller_of_a_database_left_keeps_acting_for_its_hold(hold_s, hel
         assert references[:left] == ["cartwheel"] * left and left > 0
         assert acting[: left + held_steps] == ["cartwheel"] * (left + held_steps)
         assert acting[left + held_steps :] == ["locomotion"] * (8 - left - held_steps)
+        acted_before = ["cartwheel", *acting[:-1]]
+        assert retrieving == (acted_before if hold_s else ["locomotion"] * 8)
     finally:
         e.close()
 

@@ -117,7 +117,7 @@ def test_each_retrieval_policy_is_updated_on_the_steps_that_query_its_database(
     try:
         roll = trainer.collect()
         trainer.learn(roll, 0.0, 0.0)
-        cartwheel = roll["query_db"] == trainer.env.table.names.index("cartwheel")
+        cartwheel = roll["retr_db"] == trainer.env.table.names.index("cartwheel")
     finally:
         trainer.env.close()
     acted = roll["retr_acted"].astype(bool)

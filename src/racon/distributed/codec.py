@@ -35,7 +35,7 @@ from racon.rl.rollout import REASONS, REF_TERMS, STEP_KEYS
 
 BOOL_KEYS = ("fell", "done", "retrieved", "retr_acted")
 # Training databases' indices, 0 <= i < RolloutSpec.databases.
-INDEX_KEYS = ("fake_db", "acting_db", "query_db")
+INDEX_KEYS = ("fake_db", "acting_db", "retr_db")
 TERM_KEYS = ("goal", "goal_retrieved", *REF_TERMS)  # reward terms, float64 as the env makes them
 META_KEYS = ("episode_lengths", *(f"reasons_{k}" for k in REASONS))
 POLICY_MODULES = ("ctrl", "retr")

@@ -603,9 +603,22 @@ class RaconEnv:
         """(N,) the name of the database of the reference each character follows."""
         return np.asarray(self.table.names)[self.reference_databases(idx)]
 
-    def query_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
-        """(N,) the name of the database each character's retrievals query."""
-        return np.asarray(self.table.names)[self.db_index[idx]]
+    def retrieving_databases(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        """(N,) the database whose retrieval policy weights each character's next query
+        (TrainConfig.retrieval_experts): the queried one, except while the controller of a
+        database with a hold acts (controller_hold_s_by_database), whose policies then both
+        act: the retrieval that leaves it, and those during the hold. A policy trained for
+        the stick offered references after landing a cartwheel that the cartwheel
+        controller, trained with the first policy's, fell from more (docs/training.md,
+        session 36)."""
+        acting = self.acting_db[idx]
+        held = by_database_values(
+            self.cfg.controller_hold_s_by_database, 0.0, self.table.names, acting
+        )
+        return np.where(held > 0, acting, self.db_index[idx])
+
+    def retrieving_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
+        return np.asarray(self.table.names)[self.retrieving_databases(idx)]
 
     def acting_database_names(self, idx: np.ndarray | slice = ALL) -> np.ndarray:
         """(N,) the name of the database whose controller acts for each character: its

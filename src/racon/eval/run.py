@@ -112,9 +112,9 @@ def run_course(
         rec.tilt_deg[t] = tilt_from_upright_deg(sim.qpos[:, 3:ROOT_QPOS])
         rec.qpos[t] = sim.qpos
         rec.alive[t] = alive
-        queried = env.query_database_names()
+        retrieving = env.retrieving_database_names()
         env.retrieve(
-            *policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag, queried)
+            *policy.retrieval_actions(env.retrieval_observation(), flags_rng, flag, retrieving)
         )
         action = policy.control_actions(env.control_observation(), env.acting_database_names())
         ref_qpos, ref_qvel, _ = env.reference_state(1)

@@ -35,7 +35,7 @@ STEP_KEYS = (
     "fake",
     "fake_db",
     "acting_db",
-    "query_db",
+    "retr_db",
     "goal",
     "goal_retrieved",
     *REF_TERMS,
@@ -55,15 +55,15 @@ def collect_rollout(
     """``horizon`` steps of every environment: (T, N, ...) arrays, episode lengths, reasons.
     ``acting_db`` is the database whose controller acted at each control step: its
     reference's, or during a hold the one the reference left (``RaconEnv.acting_db``);
-    ``query_db`` the database its retrieval policy queried (``RaconEnv.db_index``)."""
+    ``retr_db`` the database whose retrieval policy acted (``RaconEnv.retrieving_databases``)."""
     names = np.asarray(env.table.names)
     buf: dict[str, list] = {k: [] for k in STEP_KEYS}
     ended: list[int] = []
     reasons = dict.fromkeys(REASONS, 0)
     for _ in range(horizon):
         obs_r = env.retrieval_observation()
-        query_db = env.db_index.copy()
-        act_r, logp_r = retr.sample(torch.from_numpy(obs_r), retr.experts(names[query_db]))
+        retr_db = env.retrieving_databases()
+        act_r, logp_r = retr.sample(torch.from_numpy(obs_r), retr.experts(names[retr_db]))
         a_r = act_r.numpy()
         retr_acted = env.retrieval_policy_acts()
         env.retrieve(a_r[:, :-1], a_r[:, -1] > 0.5 if learnable_retriever else None)
@@ -85,7 +85,7 @@ def collect_rollout(
             "fake": res.disc_fake,
             "fake_db": res.disc_database,
             "acting_db": acting_db,
-            "query_db": query_db,
+            "retr_db": retr_db,
             "retrieved": res.retrieved,
             "retr_acted": retr_acted,
             **{t: res.terms[t] for t in ("goal", "goal_retrieved", *REF_TERMS)},

@@ -525,10 +525,10 @@ class Trainer:
         r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
         r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
         # Which controller acted at each step: its reference's database's, or a held one;
-        # which retrieval policy: the queried database's.
+        # which retrieval policy: the queried database's, or a held one.
         names = np.asarray(self.env.table.names)
         experts = self.controllers.experts(names[roll["acting_db"]])
-        queried = self.retrievers.experts(names[roll["query_db"]])
+        queried = self.retrievers.experts(names[roll["retr_db"]])
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs
         # there would train it on noise (env.fixed_retrieval_databases).

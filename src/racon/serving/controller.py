@@ -505,7 +505,7 @@ class Controller:
             log_w[idx], flags[idx] = policy.retrieval_actions(
                 self.env.retrieval_observation(idx),
                 self.rng,
-                databases=self.env.query_database_names(idx),
+                databases=self.env.retrieving_database_names(idx),
             )
         return log_w, flags
 
