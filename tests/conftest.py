@@ -1,4 +1,5 @@
-"""Shared test fixtures: where the real motion capture is, and skipping without it."""
+"""Shared test fixtures: where the real motion capture is, and skipping without it; a
+smoke training run to continue from."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from racon.cli import app
 from racon.database.sources import shared_mocap_dir
 
 
@@ -36,3 +39,15 @@ def bandai_member(mocap: Path, tmp_path_factory):
         return target
 
     return extract
+
+
+@pytest.fixture(scope="session")
+def plain_run(tmp_path_factory) -> Path:
+    """A smoke run (configs/train/smoke.yaml) with one controller and one retrieval policy,
+    and scaled values (its critics have statistics): the checkpoint the expert tests
+    continue from. Tests read it, never write it."""
+    run = tmp_path_factory.mktemp("plain")
+    args = ["train", "configs/train/smoke.yaml", "--run-dir", str(run)]
+    result = CliRunner().invoke(app, [*args, "--set", "ppo.normalize_value=true"])
+    assert result.exit_code == 0, result.output
+    return run / "last.safetensors"

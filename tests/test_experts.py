@@ -61,16 +61,6 @@ def test_one_controller_samples_as_its_own_distribution_does():
         Controllers([policy, policy], [])
 
 
-@pytest.fixture(scope="module")
-def plain_run(tmp_path_factory):
-    """A smoke run without experts, with scaled values (its critic has statistics)."""
-    run = tmp_path_factory.mktemp("plain")
-    args = ["train", SMOKE, "--run-dir", str(run), "--set", "ppo.normalize_value=true"]
-    result = CliRunner().invoke(app, args)
-    assert result.exit_code == 0, result.output
-    return run / "last.safetensors"
-
-
 def test_an_expert_starts_as_a_copy_and_trains_alone_on_its_database(plain_run, tmp_path):
     """Continued with an expert for cartwheel and nothing but cartwheel references, the
     first controller and its critic do not move; the expert starts from them and learns,

@@ -62,16 +62,6 @@ def test_one_retrieval_policy_samples_as_it_does_alone():
     torch.testing.assert_close(logp, alone[1], rtol=0, atol=0)
 
 
-@pytest.fixture(scope="module")
-def plain_run(tmp_path_factory):
-    """A smoke run with one retrieval policy and scaled values."""
-    run = tmp_path_factory.mktemp("plain")
-    args = ["train", SMOKE, "--run-dir", str(run), "--set", "ppo.normalize_value=true"]
-    result = CliRunner().invoke(app, args)
-    assert result.exit_code == 0, result.output
-    return run / "last.safetensors"
-
-
 def _train_on(start, run, *settings: str) -> None:
     args = ["train", SMOKE, "--run-dir", str(run), "--resume-from", str(start)]
     for setting in ("ppo.normalize_value=true", "retrieval_experts=[cartwheel]", *settings):

@@ -96,8 +96,9 @@ class Policy:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Log-weights (N, 24), the means, and retrieve flags (N,) bool: drawn from ``rng``
         (``flag="sample"``), or ``p > 0.5`` (``"mode"``, how evaluations ran before).
-        ``databases`` (N,) names the database each character queries, which picks its
-        retrieval policy when the policy has retrieval experts (required then)."""
+        ``databases`` (N,) names the database whose retrieval policy weights each
+        character's query (``RaconEnv.retrieving_database_names``), which picks it when the
+        policy has retrieval experts (required then)."""
         if flag not in FLAG_RULES:
             raise ValueError(f"unknown retrieve-flag rule {flag!r} (known: {FLAG_RULES})")
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))

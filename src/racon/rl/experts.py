@@ -4,12 +4,13 @@ routing rows to them.
 The project's extension, not the paper's: the paper trains one controller and one
 retrieval policy for every database. Here some databases can get a policy of their own,
 and each row of a batch acts with the policy of its database: a controller by the database
-its reference comes from, a retrieval policy by the database it queries. Every other
-database (including those registered while serving) uses the first. Training one database
-then leaves the first policy's weights alone: with one controller for both, every schedule
-that trained cartwheels after walking lost running (docs/training.md, sessions 23-25), and
-with one retrieval policy, training it for the stick cost the cartwheel switches (session
-35).
+its reference comes from, a retrieval policy by the database it queries (or, during a
+controller hold, the held one: ``RaconEnv.retrieving_databases``). Every other database
+(including those registered while serving) uses the first. Training one database then
+leaves the first policy's weights alone: with one controller for both, every schedule that
+trained cartwheels after walking lost running (docs/training.md, sessions 23-25), and with
+one retrieval policy, training it for the stick made more characters fall on the switch
+course (sessions 35-36).
 """
 
 from __future__ import annotations

@@ -103,11 +103,12 @@ class TrainConfig:
     controller_experts: list = field(default_factory=list)
     # Databases whose queries get a retrieval policy (and critic) of their own, started the
     # same way: the locomotion queries can then learn for the stick while the cartwheel
-    # retrievals stay as they were (one shared policy cost them: docs/training.md, session 35).
+    # retrievals stay as they were (one shared policy trained for the stick made the switch
+    # course fall more: docs/training.md, sessions 35-36).
     retrieval_experts: list = field(default_factory=list)
     # Policies kept as they are (by checkpoint name: ctrl, retr, ctrl@DATABASE,
-    # retr@DATABASE): they act in
-    # the rollouts, but neither they, their critics nor their observation statistics change.
+    # retr@DATABASE): they act in the rollouts, but neither they, their critics nor their
+    # observation statistics change.
     # A stage that trains one database's expert can so keep the running of the controller
     # it started from (one run's running varies by 0.13 m/s: docs/training.md, session 26).
     frozen: list = field(default_factory=list)
@@ -463,12 +464,11 @@ class Trainer:
             return
         # Each critic restarts when a database it learns from has another discount now.
         acting = set(names) - set(cfg.env.fixed_retrieval_databases)
+        retrieving = acting if cfg.env.learnable_retriever else set()
         learns_from = []
         for label, experts, _, critics in self._expert_kinds():
-            # The retrieval critics learn from the databases their policies act on.
-            own = (
-                set(names) if label == "ctrl" else acting if cfg.env.learnable_retriever else set()
-            )
+            # Controllers learn on every database, retrieval policies on those they act on.
+            own = set(names) if label == "ctrl" else retrieving
             learns_from.append((critics[0], own - set(experts)))
             learns_from += [(c, own & {n}) for n, c in zip(experts, critics[1:], strict=True)]
         for critic, databases in learns_from:
@@ -528,7 +528,7 @@ class Trainer:
         # which retrieval policy: the queried database's, or a held one.
         names = np.asarray(self.env.table.names)
         experts = self.controllers.experts(names[roll["acting_db"]])
-        queried = self.retrievers.experts(names[roll["retr_db"]])
+        retrieving = self.retrievers.experts(names[roll["retr_db"]])
         # The retrieval policy learns from the steps where its action decided the retrieval
         # only: on the fixed retriever's databases its action is unused, and its log-probs
         # there would train it on noise (env.fixed_retrieval_databases).
@@ -537,12 +537,12 @@ class Trainer:
         if cfg.env.learnable_retriever:
             retr = self.retrs, self.retr_critics, self.opt_retrs
             acted = flat(roll["retr_acted"])
-            parts.append(("retr", *retr, "r", r_retr, acted, queried))
+            parts.append(("retr", *retr, "r", r_retr, acted, retrieving))
         # Observation statistics from this rollout, before the update uses them: each
         # expert's from the steps it acted in.
         for label, policies, critics, key, expert in (
             ("ctrl", self.ctrls, self.ctrl_critics, "c", experts),
-            ("retr", self.retrs, self.retr_critics, "r", queried),
+            ("retr", self.retrs, self.retr_critics, "r", retrieving),
         ):
             x = flat(roll[f"obs_{key}"])
             for k, rows in groups(expert.reshape(-1), len(policies)):
