@@ -25,7 +25,13 @@ from racon.rl.networks import (
 )
 from racon.rl.ppo import PPOConfig, explained_variance, gae, scheduled_lr
 from racon.rl.rollout import bootstrap_states
-from racon.rl.train import Trainer, load_train_config
+from racon.rl.train import (
+    RewardConfig,
+    Trainer,
+    control_reward,
+    load_train_config,
+    retrieval_reward,
+)
 
 
 def test_learning_rate_anneals_linearly_and_only_when_asked():
@@ -546,6 +552,22 @@ def test_an_override_of_one_weight_keeps_the_other_defaults_of_its_table():
     assert cfg.env.goals.speed_mps["locomotion"] == (0.0, 4.0)
     with pytest.raises(ValueError, match=r"RewardConfig\.ref_terms must be a table"):
         load_train_config(None, ["rewards.ref_terms=5"])
+
+
+def test_reward_weights_combine_the_rollouts_terms():
+    terms = {"goal": np.array([0.2, 1.0]), "goal_retrieved": np.array([0.6, 0.0])}
+    terms |= {k: np.full(2, 0.5) for k in ("ref_height", "ref_rot", "ref_avel", "ref_loc")}
+    terms |= {k: np.zeros(2) for k in ("ref_pose", "ref_vel", "ref_heading")}
+    prior = np.array([0.1, 0.3])
+    rw = RewardConfig()
+    # Eq. 1 as the paper has it: the retrieved state's goal term, not the character's.
+    np.testing.assert_allclose(retrieval_reward(rw, terms, prior), [0.7 * 0.6 + 0.3 * 0.1, 0.09])
+    rw = RewardConfig(retr_goal=0.5, retr_goal_character=0.5, retr_prior=0.0)
+    np.testing.assert_allclose(retrieval_reward(rw, terms, prior), [0.4, 0.5])
+    # Eq. 3: the reference terms' weights sum to 1, so each 0.5 makes ref 0.5.
+    np.testing.assert_allclose(
+        control_reward(RewardConfig(), terms, prior), [0.06 + 0.25 + 0.02, 0.3 + 0.25 + 0.06]
+    )
 
 
 METHODS = ["racon", "fixed_retriever", "plain_disc", "drecon", "amp", "paper"]

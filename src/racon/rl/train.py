@@ -47,6 +47,10 @@ class RewardConfig:
     ctrl_prior: float = 0.2
     retr_goal: float = 0.7
     retr_prior: float = 0.3
+    # The project's extension, not the paper's: the goal term of the character's own velocity
+    # in the retrieval reward too (eq. 1 has the retrieved state's only), so that the
+    # retrieval policy is paid for what the controller makes of its references, lag included.
+    retr_goal_character: float = 0.0
     ref_terms: dict = field(
         default_factory=lambda: {"ref_height": 0.2, "ref_rot": 0.3, "ref_avel": 0.1, "ref_loc": 0.4}
     )
@@ -58,6 +62,21 @@ class RewardConfig:
             raise ValueError(f"unknown reference terms {unknown} (known: {', '.join(REF_TERMS)})")
         # A term a config leaves out is measured and logged but not rewarded.
         self.ref_terms = {k: float(self.ref_terms.get(k, 0.0)) for k in REF_TERMS}
+
+
+def control_reward(rw: RewardConfig, terms: dict, prior: np.ndarray) -> np.ndarray:
+    """Eq. 3 from the rollout's reward terms and the discriminator's prior."""
+    ref = sum(rw.ref_terms[k] * terms[k] for k in REF_TERMS)
+    return rw.ctrl_goal * terms["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
+
+
+def retrieval_reward(rw: RewardConfig, terms: dict, prior: np.ndarray) -> np.ndarray:
+    """Eq. 1, plus the character's goal term where ``retr_goal_character`` weights it."""
+    return (
+        rw.retr_goal * terms["goal_retrieved"]
+        + rw.retr_goal_character * terms["goal"]
+        + rw.retr_prior * prior
+    )
 
 
 @dataclass
@@ -520,10 +539,8 @@ class Trainer:
             labels = flat(roll["fake_db"]).long()
             fake = torch.cat([fake, self._one_hot(labels)], dim=1)
         prior = prior_reward(self.disc, fake, cfg.rewards.prior_alpha).numpy().reshape(T, N)
-        rw = cfg.rewards
-        ref = sum(rw.ref_terms[k] * roll[k] for k in REF_TERMS)
-        r_ctrl = rw.ctrl_goal * roll["goal"] + rw.ctrl_ref * ref + rw.ctrl_prior * prior
-        r_retr = rw.retr_goal * roll["goal_retrieved"] + rw.retr_prior * prior
+        r_ctrl = control_reward(cfg.rewards, roll, prior)
+        r_retr = retrieval_reward(cfg.rewards, roll, prior)
         # Which controller acted at each step: its reference's database's, or a held one;
         # which retrieval policy: the queried database's, or a held one.
         names = np.asarray(self.env.table.names)
