@@ -50,9 +50,11 @@ class Recording:
     alive: np.ndarray  # (T, E) the episode had not ended before this step
     fell_at: np.ndarray  # (E,) step of the fall, -1 if none
     lengths: np.ndarray  # (E,) steps survived
-    # (E,) the frame of the evaluated databases (concatenated) each episode started on;
-    # None through the services, whose frames do not say it.
+    # (E,) the frame of the evaluated databases (concatenated) each episode started on,
+    # and (T, E) the reference frame each step followed; None through the services, whose
+    # frames do not say it.
     start_frame: np.ndarray | None = None
+    ref_frame: np.ndarray | None = None
 
 
 def run_course(
@@ -99,6 +101,7 @@ def run_course(
         fell_at=np.full(episodes, -1),
         lengths=np.full(episodes, steps),
         start_frame=env.ref_frame.copy(),
+        ref_frame=np.zeros((steps, episodes), dtype=np.int64),
     )
     alive = np.ones(episodes, dtype=bool)
     idx = np.arange(episodes)
@@ -118,6 +121,7 @@ def run_course(
         )
         action = policy.control_actions(env.control_observation(), env.acting_database_names())
         ref_qpos, ref_qvel, _ = env.reference_state(1)
+        rec.ref_frame[t] = env.ref_frame + 1  # the frame of rec.reference and ref_qpos
         rec.reference[t] = ref_qvel[:, :2]
         rec.ref_qpos[t] = ref_qpos
         res = env.step(action)
