@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from racon import __version__
 from racon.database.clipdb import FORMAT, FORMAT_VERSION, ClipDatabase, DatabaseError
 from racon.database.features import LOCOMOTION_V1, clip_keys
 from racon.database.sources import IMPORTERS, LICENCES, guess_format, resolve_root
 from racon.motion import quat
-from racon.motion.mirror import mirror_motion
+from racon.motion.mirror import MIRROR_SUFFIX, mirror_motion
 from racon.motion.motion import DEFAULT_FPS, Motion
 from racon.motion.pipeline import pose_to_motions
 
@@ -49,7 +49,20 @@ class BuildConfig(BaseModel):
         description="leave out motions whose last frame's pelvis tilts further than this from "
         "upright (none: keep all)",
     )
+    no_clip_starts_s: dict[str, float] = Field(
+        {},
+        description="motion name -> seconds from its start in which no clip starts (its "
+        "mirrored copy too); the frames stay, so a reference already playing goes on",
+    )
     sources: list[SourceSpec]
+
+    @field_validator("no_clip_starts_s")
+    @classmethod
+    def _positive_leads(cls, leads: dict[str, float]) -> dict[str, float]:
+        bad = sorted(name for name, seconds in leads.items() if not seconds > 0)
+        if bad:
+            raise ValueError(f"no_clip_starts_s must be positive seconds (not for {bad})")
+        return leads
 
 
 def load_config(path: str | Path) -> BuildConfig:
@@ -128,6 +141,16 @@ def build_database(
     return assemble(config, motions, sources, config_path)
 
 
+def derived_by_project(config: BuildConfig) -> list[str]:
+    """What the project made or chose beyond the sources' motions, for the manifest."""
+    derived = ["left/right mirrored copies"] if config.mirror else []
+    derived += [
+        f"no clip starts in the first {seconds:g} s of {name}"
+        for name, seconds in sorted(config.no_clip_starts_s.items())
+    ]
+    return derived
+
+
 def ends_upright(motion: Motion, max_tilt_deg: float | None) -> bool:
     """Whether the motion's last pelvis tilt from upright is within ``max_tilt_deg``.
 
@@ -157,12 +180,17 @@ def assemble(
     usable = [m for m in motions if m.num_frames >= config.clip_frames]
     if not usable:
         raise DatabaseError(f"database '{config.name}': no motion is long enough for one clip")
+    unknown = sorted(set(config.no_clip_starts_s) - {m.name for m in usable})
+    if unknown:
+        raise DatabaseError(f"database '{config.name}': no_clip_starts_s names no motion {unknown}")
     lengths = np.array([m.num_frames for m in usable])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     qpos = np.concatenate([m.qpos for m in usable]).astype(np.float32)
     clip_start, clip_motion, keys = [], [], []
     for i, m in enumerate(usable):
         local = np.arange(0, m.num_frames - config.clip_frames + 1, config.stride)
+        lead_s = config.no_clip_starts_s.get(m.name.removesuffix(MIRROR_SUFFIX), 0.0)
+        local = local[local >= round(lead_s * config.fps)]
         keys.append(
             clip_keys(
                 m.qpos.astype(np.float64),
@@ -196,7 +224,7 @@ def assemble(
         "key_mean": key_arr.mean(axis=0).round(5).tolist(),
         "key_std": np.maximum(key_arr.std(axis=0), MIN_KEY_STD).round(5).tolist(),
         "licences": {k: LICENCES[k] for k in licences},
-        "derived_by_project": ["left/right mirrored copies"] if config.mirror else [],
+        "derived_by_project": derived_by_project(config),
         "sources": sources,
         "motions": [
             {"name": m.name, "frames": m.num_frames, "provenance": m.provenance} for m in usable
