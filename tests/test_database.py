@@ -115,6 +115,33 @@ def test_committed_default_is_what_its_config_builds(mocap, name):
         np.testing.assert_array_equal(getattr(built, field), getattr(committed, field), field)
 
 
+def test_no_clip_starts_in_the_standing_starts_of_the_locomotion_set():
+    """The learned retrieval looped on the first second of two standing-start walks (session
+    37): no clip of theirs, or of their mirrored copies, starts there; their frames stay."""
+    db = registry.load("locomotion")
+    names = [m["name"] for m in db.manifest["motions"]]
+    trimmed = ("cmu_55_04", "cmu_55_04_mirrored", "cmu_10_04", "cmu_10_04_mirrored")
+    first_start = {
+        name: (db.clip_start[db.clip_motion == i] - db.motion_start[i]).min()
+        for i, name in enumerate(names)
+    }
+    assert {first_start[n] for n in trimmed} == {30}
+    assert {s for n, s in first_start.items() if n not in trimmed} == {0}
+    assert all(db.motion_length[names.index(n)] > 100 for n in trimmed)
+    assert "no clip starts in the first 1 s of cmu_55_04" in db.manifest["derived_by_project"]
+
+
+def test_no_clip_starts_refuses_unknown_motions_and_non_positive_seconds():
+    source = SourceSpec(root="pybullet:data/motions", include=["humanoid3d_walk.txt"])
+    config = BuildConfig(name="walk", mirror=False, sources=[source])
+    assert build_database(config).num_clips > 0
+    typo = config.model_copy(update={"no_clip_starts_s": {"humanoid3d_wlak": 1.0}})
+    with pytest.raises(DatabaseError, match=r"names no motion.*humanoid3d_wlak"):
+        build_database(typo)
+    with pytest.raises(ValueError, match="must be positive seconds"):
+        BuildConfig(name="walk", no_clip_starts_s={"humanoid3d_walk": 0}, sources=[source])
+
+
 @pytest.mark.shared_data
 def test_unseen_cmu_bvh_becomes_a_database_in_one_command(mocap, tmp_path):
     """137_23 (a stylised walk) is used by no default database and no other test."""

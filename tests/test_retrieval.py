@@ -195,7 +195,7 @@ def test_non_finite_queries_and_weights_are_refused(retriever, bad):
 
 def test_bad_k_and_weight_shapes_are_refused(retriever, locomotion):
     q = np.zeros((3, 24), np.float32)
-    with pytest.raises(BadQuery, match="k must be between 1 and 4110"):
+    with pytest.raises(BadQuery, match=f"k must be between 1 and {locomotion.num_clips}"):
         retriever.retrieve("locomotion", q, k=0)
     with pytest.raises(BadQuery, match="k must be"):
         retriever.retrieve("locomotion", q, k=locomotion.num_clips + 1)
@@ -237,8 +237,9 @@ def test_reregistration_bumps_version_and_swaps_atomically(locomotion):
     assert [(e.kind, e.version) for e in events] == [("registered", 1), ("registered", 2),
                                                      ("registered", 3)]  # fmt: skip
     info = r.databases()[0]
-    assert info["name"] == "style" and info["version"] == 3 and info["clips"] == 4110
-    assert info["layout"] == "locomotion-v1" and info["summary"]["clips"] == 4110
+    assert info["name"] == "style" and info["version"] == 3
+    assert info["clips"] == locomotion.num_clips
+    assert info["layout"] == "locomotion-v1" and info["summary"]["clips"] == locomotion.num_clips
     assert r.unregister("style") == 3 and r.databases() == []
     with pytest.raises(UnknownDatabase):
         r.unregister("style")
