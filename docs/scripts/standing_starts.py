@@ -9,7 +9,9 @@ motions left out (their frames stay, so a reference already playing goes on). Th
 run says, over the settled steps (``SETTLED_S`` after a change) asked for a speed in
 ``--band``, which motions the references came from, overall and where they moved more than
 0.25 m/s slower than asked, and how far into their motion they were. A diagnostic for a
-database's contents: nothing here changes a database.
+database's contents: nothing here changes a database. The result named above was measured
+on the locomotion set before session 37 rebuilt it without those starts; on the set as
+committed now the named motions start no clip there, so both runs are the same.
 """
 
 from __future__ import annotations
