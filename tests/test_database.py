@@ -136,8 +136,17 @@ def test_no_clip_starts_refuses_unknown_motions_and_non_positive_seconds():
     config = BuildConfig(name="walk", mirror=False, sources=[source])
     assert build_database(config).num_clips > 0
     typo = config.model_copy(update={"no_clip_starts_s": {"humanoid3d_wlak": 1.0}})
-    with pytest.raises(DatabaseError, match=r"names no motion.*humanoid3d_wlak"):
+    with pytest.raises(DatabaseError, match=r"names no imported motion.*humanoid3d_wlak"):
         build_database(typo)
+    # A mirrored copy follows its original: naming the copy would have changed nothing.
+    copy = config.model_copy(
+        update={"mirror": True, "no_clip_starts_s": {"humanoid3d_walk_mirrored": 1.0}}
+    )
+    with pytest.raises(DatabaseError, match="names no imported motion"):
+        build_database(copy)
+    whole = config.model_copy(update={"no_clip_starts_s": {"humanoid3d_walk": 100.0}})
+    with pytest.raises(DatabaseError, match="leaves no clip"):
+        build_database(whole)
     with pytest.raises(ValueError, match="must be positive seconds"):
         BuildConfig(name="walk", no_clip_starts_s={"humanoid3d_walk": 0}, sources=[source])
 

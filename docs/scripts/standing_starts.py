@@ -79,12 +79,9 @@ def main() -> None:
         course = speed_steps(args.episodes, seed=seed)
         row = {"seed": seed}
         for label, database in (("as_is", db), ("without_leads", trimmed)):
-            registry_load = registry.load
-            registry.load = lambda name, _db=database: _db  # the course asks for locomotion only
-            try:
-                rec, _ = run_course(policy, course, ("locomotion",), seed)
-            finally:
-                registry.load = registry_load
+            rec, _ = run_course(
+                policy, course, ("locomotion",), seed, loaded={"locomotion": database}
+            )
             row[label] = {
                 "falls": int((rec.fell_at >= 0).sum()),
                 "mve_mps": metrics.velocity_error(rec.commanded, rec.actual, rec.alive),

@@ -180,9 +180,13 @@ def assemble(
     usable = [m for m in motions if m.num_frames >= config.clip_frames]
     if not usable:
         raise DatabaseError(f"database '{config.name}': no motion is long enough for one clip")
-    unknown = sorted(set(config.no_clip_starts_s) - {m.name for m in usable})
+    # Leads are set on the imported motions; a mirrored copy follows its original's.
+    originals = {m.name for m in usable if not m.name.endswith(MIRROR_SUFFIX)}
+    unknown = sorted(set(config.no_clip_starts_s) - originals)
     if unknown:
-        raise DatabaseError(f"database '{config.name}': no_clip_starts_s names no motion {unknown}")
+        raise DatabaseError(
+            f"database '{config.name}': no_clip_starts_s names no imported motion {unknown}"
+        )
     lengths = np.array([m.num_frames for m in usable])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     qpos = np.concatenate([m.qpos for m in usable]).astype(np.float32)
@@ -191,6 +195,8 @@ def assemble(
         local = np.arange(0, m.num_frames - config.clip_frames + 1, config.stride)
         lead_s = config.no_clip_starts_s.get(m.name.removesuffix(MIRROR_SUFFIX), 0.0)
         local = local[local >= round(lead_s * config.fps)]
+        if not local.size:  # a lead as long as the motion: its frames stay, keyless
+            continue
         keys.append(
             clip_keys(
                 m.qpos.astype(np.float64),
@@ -203,6 +209,8 @@ def assemble(
         )
         clip_start.append(local + starts[i])
         clip_motion.append(np.full(local.size, i))
+    if not keys:
+        raise DatabaseError(f"database '{config.name}': no_clip_starts_s leaves no clip")
     key_arr = np.concatenate(keys).astype(np.float32)
     licences = sorted({s["licence"] for s in sources})
     manifest = {

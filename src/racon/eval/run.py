@@ -65,10 +65,12 @@ def run_course(
     progress=None,
     flag: str = "sample",
     start: str = "frame",
+    loaded: dict | None = None,
 ):
     """One episode per course column, all in parallel; the first episode of each slot counts.
     ``progress(done, total)`` is called every second of simulated time; ``flag`` is the
-    retrieve-flag rule (``Policy.retrieval_actions``); ``start`` is one of ``STARTS``."""
+    retrieve-flag rule (``Policy.retrieval_actions``); ``start`` is one of ``STARTS``;
+    ``loaded`` maps database names to databases to use instead of the registry's."""
     if start not in STARTS:
         raise ValueError(f"unknown start '{start}' (known: {', '.join(STARTS)})")
     steps, episodes = course.speed.shape
@@ -81,7 +83,8 @@ def run_course(
         episode_s=steps / 30.0 + 1.0,
         goals=GoalConfig(),
     )
-    dbs = {n: registry.load(n) for n in databases}
+    loaded = loaded or {}
+    dbs = {n: loaded[n] if n in loaded else registry.load(n) for n in databases}
     retriever = LocalRetriever()
     for name, db in dbs.items():
         retriever.register(name, db)
