@@ -480,6 +480,47 @@ def test_a_bad_torque_limit_scale_is_refused(bad):
         EnvConfig(torque_limit_scale=bad)
 
 
+def test_a_query_speed_gain_leads_the_goal_velocity_of_its_databases_queries_alone(env):
+    """The goal part of a named database's query asks for the led speed; the character's
+    part, the retrieval observation's goal and the other databases' queries are unchanged."""
+    from racon.database.features import LOCOMOTION_V1
+    from racon.rl.checkpoint import ENV_FIELDS
+
+    assert "query_speed_gain_by_database" in ENV_FIELDS  # a served policy brings its gains
+    saved, saved_db = env.cfg, env.db_index.copy()
+    try:
+        env.reset(np.arange(8))
+        env.db_index[:] = [0, 1] * 4  # locomotion, cartwheel, ...
+        env.goals.set(np.arange(8), np.zeros(8), np.full(8, 3.0))
+        plain_q, plain_r = env.query(), env.retrieval_observation()
+        env.cfg = dataclasses.replace(saved, query_speed_gain_by_database={"locomotion": 1.0})
+        led_q, led_r = env.query(), env.retrieval_observation()
+    finally:
+        env.cfg = saved
+        env.db_index[:] = saved_db
+    goal = LOCOMOTION_V1.slices()["clip_avg_vel"]
+    loco = np.arange(8) % 2 == 0
+    speed = np.linalg.norm(env.sim.qvel[loco, :2], axis=1)
+    led_speed = np.linalg.norm(led_q[loco][:, goal], axis=1)
+    ratio = led_speed / np.linalg.norm(plain_q[loco][:, goal], axis=1)
+    np.testing.assert_allclose(ratio, np.minimum(3.0 + (3.0 - speed), 4.0) / 3.0, rtol=1e-5)
+    assert np.all(ratio > 1.0)  # every character starts slower than 3 m/s
+    np.testing.assert_array_equal(led_q[~loco], plain_q[~loco])
+    rest = np.ones(led_q.shape[1], dtype=bool)
+    rest[goal] = False
+    np.testing.assert_array_equal(led_q[:, rest], plain_q[:, rest])
+    width = led_r.shape[1] - led_q.shape[1] - 1  # character and goal come before the query
+    np.testing.assert_array_equal(led_r[:, :width], plain_r[:, :width])
+
+
+@pytest.mark.parametrize(
+    "bad", [{"locomotion": -0.5}, {"locomotion": 6}, {"a": "1"}, {"a": True}, 1.0]
+)
+def test_a_bad_query_speed_gain_is_refused(bad):
+    with pytest.raises(ValueError, match="query_speed_gain_by_database"):
+        EnvConfig(query_speed_gain_by_database=bad)
+
+
 def test_falls_are_detected_and_reset(env):
     """Pushing the PD targets to their limits makes characters fall; they restart standing."""
     fell = np.zeros(8, dtype=bool)

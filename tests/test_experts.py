@@ -296,3 +296,65 @@ def test_a_graft_that_cannot_be_made_is_a_clear_error(
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2 and message in " ".join(result.output.split()), result.output
     assert not out.exists()
+
+
+def test_a_retuned_checkpoint_serves_its_setting_with_the_same_weights(plain_run, tmp_path):
+    import json
+
+    out = tmp_path / "retuned.safetensors"
+    args = ["retune", str(plain_run), "--query-speed-gain", "locomotion=1.5", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    before, after = load_file(str(plain_run)), load_file(str(out))
+    assert before.keys() == after.keys()
+    for key, value in after.items():
+        torch.testing.assert_close(value, before[key], rtol=0, atol=0)
+    meta, base_meta = _meta(out), _meta(plain_run)
+    for key in ("iteration", "samples", "wall_s", "feature_layout"):
+        assert meta[key] == base_meta[key]
+    gains = {"locomotion": 1.5}
+    assert json.loads(meta["retuned"]) == [
+        {"query_speed_gain_by_database": {"from": {}, "to": gains}}
+    ]
+    assert load_policy(out).env_settings["query_speed_gain_by_database"] == gains
+    # Retuned again, the history keeps both steps.
+    again = tmp_path / "again.safetensors"
+    args = ["retune", str(out), "--query-speed-gain", "cartwheel=0.5", "--out", str(again)]
+    args += ["--query-speed-gain", "locomotion=1"]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    history = json.loads(_meta(again)["retuned"])
+    assert [c["query_speed_gain_by_database"]["to"] for c in history] == [
+        gains,
+        {"cartwheel": 0.5, "locomotion": 1.0},
+    ]
+
+
+@pytest.mark.parametrize(
+    ("gain", "message"),
+    [
+        ("locomotion=-1", "gains from 0 to 5"),
+        ("locomotion=9", "gains from 0 to 5"),
+        ("locomotion", "expected DATABASE=GAIN"),
+        ("=1", "expected DATABASE=GAIN"),
+        ("locomotion=fast", "expected DATABASE=GAIN"),
+    ],
+)
+def test_a_bad_retune_is_refused_and_writes_nothing(plain_run, tmp_path, gain, message):
+    out = tmp_path / "retuned.safetensors"
+    args = ["retune", str(plain_run), "--query-speed-gain", gain, "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and message in " ".join(result.output.split())
+    assert not out.exists()
+    same = CliRunner().invoke(
+        app, ["retune", str(plain_run), "--query-speed-gain", "1", "--out", str(plain_run)]
+    )
+    assert same.exit_code == 2 and "would overwrite" in " ".join(same.output.split())
+
+
+def test_only_serving_settings_are_retunable():
+    from racon.rl.retune import retune
+
+    with pytest.raises(ValueError, match="cannot retune"):
+        retune({"config": "{}"}, {"torque_limit_scale": 2.0})
+    with pytest.raises(ValueError, match="not a checkpoint written by racon train"):
+        retune({}, {"query_speed_gain_by_database": {"locomotion": 1.0}})

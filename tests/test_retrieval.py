@@ -28,6 +28,7 @@ from racon.retrieval import (
     stitch_qvel,
     weighted,
 )
+from racon.retrieval.query import led_goal_velocity
 from racon.retrieval.stitch import clip_alignment
 
 
@@ -125,6 +126,24 @@ def test_raw_query_checks_shapes():
             np.zeros((2, 3)),
             np.zeros(2),
         )
+
+
+def test_a_led_goal_asks_for_the_goal_speed_plus_the_gain_times_the_shortfall():
+    goal = np.array([[3.0, 0.0], [0.0, -2.0], [0.6, 0.8], [0.0, 0.0], [1.0, 0.0]])
+    speed = np.array([2.0, 2.5, 0.0, 1.0, 3.0])
+    np.testing.assert_array_equal(led_goal_velocity(goal, speed, 0.0, 4.0), goal)
+    led = led_goal_velocity(goal, speed, 1.5, 4.0)
+    # 3 + 1.5 * 1 = 4.5, capped at 4; 2 - 1.5 * 0.5 = 1.25 for a character too fast; 1 + 1.5;
+    # a still goal stays still; 1 - 1.5 * 2 < 0 stops at 0.
+    np.testing.assert_allclose(
+        led, [[4.0, 0.0], [0.0, -1.25], [1.5, 2.0], [0.0, 0.0], [0.0, 0.0]], atol=1e-12
+    )
+    # The direction is the goal's wherever the led speed is not 0.
+    moving = np.linalg.norm(led, axis=1) > 0
+    cos = np.sum(led * goal, axis=1)[moving]
+    np.testing.assert_allclose(
+        cos, np.linalg.norm(led, axis=1)[moving] * np.linalg.norm(goal, axis=1)[moving]
+    )
 
 
 def test_weighted_query_is_the_hadamard_product_of_normalised_query(locomotion):

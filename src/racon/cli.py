@@ -268,34 +268,79 @@ def graft_cmd(
     ] = False,
 ) -> None:
     """Write BASE with DONOR's controller as the expert for one database's references."""
-    from safetensors import SafetensorError, safe_open
-    from safetensors.torch import load_file, save_file
-
     from racon.rl.graft import graft
 
     if out.resolve() in (base.resolve(), donor.resolve()):
         raise _fail(f"--out {out} would overwrite an input checkpoint; name a new file")
-    parts = []
-    for path in (base, donor):
-        try:
-            with safe_open(str(path), framework="pt") as f:
-                meta = f.metadata() or {}
-            parts.append((load_file(str(path)), meta))
-        except (SafetensorError, OSError) as exc:
-            raise _fail(f"{path}: not a readable checkpoint ({exc})") from exc
+    parts = [_read_checkpoint(path) for path in (base, donor)]
     try:
         tensors, meta = graft(parts[0], parts[1], database, donor_from_base)
     except (KeyError, ValueError, json.JSONDecodeError) as exc:
         raise _fail(f"cannot graft {donor} onto {base}: {exc}") from exc
+    _write_checkpoint(out, tensors, meta)
+    console.print(
+        f"wrote {out}: {base.name} with {donor.name}'s controller for {database} "
+        f"({float(meta['wall_s']):.0f} s of training counted)"
+    )
+
+
+@app.command("retune")
+def retune_cmd(
+    checkpoint: Annotated[Path, typer.Argument(help="a checkpoint written by racon train")],
+    query_speed_gain: Annotated[
+        list[str],
+        typer.Option(
+            help="DATABASE=GAIN: that database's queries ask for the goal speed plus GAIN "
+            "times the character's shortfall from it (repeat for more databases; the others "
+            "ask for the goal, as the paper's do)"
+        ),
+    ],
+    out: Annotated[Path, typer.Option(help="where to write the retuned checkpoint")],
+) -> None:
+    """Write CHECKPOINT with other serving settings; its weights and training counters stay."""
+    from racon.rl.retune import retune
+
+    if out.resolve() == checkpoint.resolve():
+        raise _fail(f"--out {out} would overwrite the input checkpoint; name a new file")
+    gains = {}
+    for item in query_speed_gain:
+        name, sep, value = item.partition("=")
+        try:
+            gains[name] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise _fail(f"--query-speed-gain {item!r}: expected DATABASE=GAIN, e.g. locomotion=1")
+    tensors, meta = _read_checkpoint(checkpoint)
+    try:
+        meta = retune(meta, {"query_speed_gain_by_database": gains})
+    except (ValueError, json.JSONDecodeError) as exc:
+        raise _fail(f"cannot retune {checkpoint}: {exc}") from exc
+    _write_checkpoint(out, tensors, meta)
+    console.print(f"wrote {out}: {checkpoint.name} with query speed gains {gains}")
+
+
+def _read_checkpoint(path: Path) -> tuple[dict, dict[str, str]]:
+    """A checkpoint's tensors and safetensors metadata; a clear error if unreadable."""
+    from safetensors import SafetensorError, safe_open
+    from safetensors.torch import load_file
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        return load_file(str(path)), meta
+    except (SafetensorError, OSError) as exc:
+        raise _fail(f"{path}: not a readable checkpoint ({exc})") from exc
+
+
+def _write_checkpoint(out: Path, tensors: dict, meta: dict[str, str]) -> None:
+    from safetensors.torch import save_file
+
     out.parent.mkdir(parents=True, exist_ok=True)
     # Written beside and moved into place, so a failed write leaves no half file at OUT.
     tmp = out.with_name(out.name + ".tmp")
     save_file(tensors, str(tmp), metadata=meta)
     tmp.replace(out)
-    console.print(
-        f"wrote {out}: {base.name} with {donor.name}'s controller for {database} "
-        f"({float(meta['wall_s']):.0f} s of training counted)"
-    )
 
 
 @app.command("eval")

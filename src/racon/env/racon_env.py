@@ -25,13 +25,16 @@ from racon.env import rewards
 from racon.env.goals import GoalConfig, GoalSampler
 from racon.env.spawn import matching_clips, speed_balanced_probs, start_candidates
 from racon.motion import quat
-from racon.retrieval.query import raw_query
+from racon.retrieval.query import led_goal_velocity, raw_query
 from racon.retrieval.stitch import Alignment, alignment, apply_qpos, apply_qvel
 from racon.sim.batch import BatchSim, SimConfig
 from racon.sim.humanoid import ROOT_QPOS, layout
 
 # Bodies whose origin below this height means the character fell (hands and feet may touch).
 FALL_BODIES = ("pelvis", "torso", "head")
+# The fastest speed a led query asks for (EnvConfig.query_speed_gain_by_database): the locomotion
+# goals' top speed in training (GoalConfig.speed_mps), near the fastest clips' 4.2 m/s.
+QUERY_MAX_SPEED_MPS = 4.0
 # The observations take the characters they are for: all of them in training, those with a
 # session when serving (parked slots cost nothing).
 ALL = slice(None)
@@ -106,6 +109,13 @@ class EnvConfig:
     # turned the shipped policy's velocity sooner (docs/training.md, session 32). 1: the
     # humanoid as modelled. The physics changes, so a model keeps its own.
     torque_limit_scale: float = 1.0
+    # For the databases named, the query asks for the goal speed plus this gain times the
+    # character's shortfall from it (racon.retrieval.query.led_goal_velocity), up to the
+    # fastest goal training asks for; the others ask for the goal itself, as the paper's
+    # query does. A setting of the served policy, not of its training: the shipped model was
+    # trained without it and serves with the gain measured best for it on locomotion, where
+    # its cartwheels fell when their queries led too (docs/training.md, session 38).
+    query_speed_gain_by_database: dict = field(default_factory=dict)
     # A config or checkpoint that names only some scales keeps the defaults of the others.
     ref_scales: dict = field(default_factory=lambda: dict(REF_SCALES))
     goals: GoalConfig = field(default_factory=GoalConfig)
@@ -190,6 +200,15 @@ class EnvConfig:
         if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0.25 <= scale <= 4:
             raise ValueError(f"torque_limit_scale must be a number from 0.25 to 4, not {scale!r}")
         self.torque_limit_scale = float(scale)
+        gains = self.query_speed_gain_by_database
+        if not isinstance(gains, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 5
+            for v in gains.values()
+        ):
+            raise ValueError(
+                "query_speed_gain_by_database must map database names to gains from 0 to 5, "
+                f"not {gains!r}"
+            )
 
 
 @dataclass
@@ -411,11 +430,17 @@ class RaconEnv:
         """Raw queries (N, 24) from the characters' states and goals (the keys' extractor)."""
         qpos, qvel = self.sim.qpos[idx], self.sim.qvel[idx]
         velocity = self.goals.velocity[idx]
+        moving = np.linalg.norm(velocity, axis=1) > rewards.STILL_MPS
+        gains = by_database_values(
+            self.cfg.query_speed_gain_by_database, 0.0, self.table.names, self.db_index[idx]
+        )
+        if gains.any():
+            speed = np.linalg.norm(qvel[:, :2], axis=1)
+            velocity = led_goal_velocity(velocity, speed, gains, QUERY_MAX_SPEED_MPS)
         root_quat = qpos[:, 3:ROOT_QPOS]
         goal_local = obs.goal(root_quat, velocity)
         dyaw = np.angle(np.exp(1j * (self.goals.direction[idx] - quat.yaw(root_quat))))
         turn = np.clip(dyaw, -self.cfg.max_turn_per_clip_rad, self.cfg.max_turn_per_clip_rad)
-        moving = np.linalg.norm(velocity, axis=1) > rewards.STILL_MPS
         return raw_query(
             qpos[:, :3],
             root_quat,

@@ -61,6 +61,27 @@ def raw_query(
     return LOCOMOTION_V1.check(q.astype(np.float32))
 
 
+def led_goal_velocity(
+    goal_velocity: np.ndarray, speed: np.ndarray, gain: float | np.ndarray, max_speed: float
+) -> np.ndarray:
+    """The goal velocity a query asks for when it leads the character's speed (N, 2).
+
+    The goal's direction with the speed ``|g| + gain * (|g| - speed)``, within
+    ``[0, max_speed]``: a character slower than its goal asks for a clip faster than the
+    goal, one faster for a slower clip. A stitched clip starts at the character's speed and
+    the controller follows it about 0.3 s late, so a query for the goal itself leaves the
+    character short of it for the first second after a change (docs/training.md, session
+    38). goal_velocity (N, 2) m/s, speed (N,) the character's horizontal speed, gain one or
+    (N,); a gain of 0 gives the goal back unchanged.
+    """
+    goal_velocity = np.asarray(goal_velocity, dtype=np.float64)
+    goal_speed = np.linalg.norm(goal_velocity, axis=-1)
+    led = np.clip(goal_speed + gain * (goal_speed - speed), 0.0, max_speed)
+    # A still goal has no direction to lead along: it stays still.
+    scale = np.divide(led, goal_speed, out=np.zeros_like(led), where=goal_speed > 0)
+    return goal_velocity * scale[..., None]
+
+
 def normalize(db: ClipDatabase, raw: np.ndarray) -> np.ndarray:
     """``(raw - key_mean) / key_std`` with the database's key statistics, float32."""
     raw = np.asarray(raw, dtype=np.float32)

@@ -51,6 +51,7 @@ ENV_FIELDS = (
     "max_ref_height_gap_m",
     "reference_preview_frames",
     "torque_limit_scale",
+    "query_speed_gain_by_database",
 )
 
 
