@@ -113,8 +113,8 @@ class EnvConfig:
     # character's shortfall from it (racon.retrieval.query.led_goal_velocity), up to the
     # fastest goal training asks for; the others ask for the goal itself, as the paper's
     # query does. A setting of the served policy, not of its training: the shipped model was
-    # trained without it and serves with the gain measured best for it on locomotion, where
-    # its cartwheels fell when their queries led too (docs/training.md, session 38).
+    # trained without it and serves with a gain chosen for it on locomotion alone: its
+    # cartwheels fell when their queries led too (docs/training.md, session 38).
     query_speed_gain_by_database: dict = field(default_factory=dict)
     # A config or checkpoint that names only some scales keeps the defaults of the others.
     ref_scales: dict = field(default_factory=lambda: dict(REF_SCALES))
