@@ -282,6 +282,22 @@ def test_a_clip_start_begins_on_a_clip_first_frame_facing_the_first_goal():
         run_course(policy, course, ("locomotion",), start="middle")
 
 
+def test_each_committed_models_config_json_is_the_config_its_checkpoint_stores():
+    """The model READMEs point at config.json to resume or retrain with: it must be the
+    checkpoint's own resolved config (a retune or graft rewrites both)."""
+    import json
+    from pathlib import Path
+
+    from safetensors import safe_open
+
+    checkpoints = sorted(Path("models").glob("*/last.safetensors"))
+    assert Path("models/racon/last.safetensors") in checkpoints
+    for path in checkpoints:
+        with safe_open(str(path), framework="pt") as f:
+            stored = json.loads(f.metadata()["config"])
+        assert json.loads((path.parent / "config.json").read_text()) == stored, path
+
+
 def test_a_matched_start_moves_as_the_first_goal_asks():
     """--start matched starts each episode as the controller service starts a session: on
     a clip's first frame that moves at about the first goal's speed, facing it."""
