@@ -126,10 +126,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         scales = self.ref_scales
-        if not isinstance(scales, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and v >= 0
-            for v in scales.values()
-        ):
+        if not _number_map(scales, lambda v: v >= 0):
             raise ValueError(
                 f"ref_scales must map term names to non-negative numbers, not {scales!r}"
             )
@@ -156,19 +153,13 @@ class EnvConfig:
                     f"{name}: the PD reference weight must be within [0, 1], not {weight}"
                 )
         gaps = self.max_ref_tilt_gap_deg_by_database
-        if not isinstance(gaps, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < 180
-            for v in gaps.values()
-        ):
+        if not _number_map(gaps, lambda v: 0 < v < 180):
             raise ValueError(
                 "max_ref_tilt_gap_deg_by_database must map database names to angles "
                 f"between 0 and 180 degrees, not {gaps!r}"
             )
         holds = self.controller_hold_s_by_database
-        if not isinstance(holds, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 60
-            for v in holds.values()
-        ):
+        if not _number_map(holds, lambda v: 0 <= v <= 60):
             raise ValueError(
                 "controller_hold_s_by_database must map database names to seconds "
                 f"between 0 and 60, not {holds!r}"
@@ -201,14 +192,19 @@ class EnvConfig:
             raise ValueError(f"torque_limit_scale must be a number from 0.25 to 4, not {scale!r}")
         self.torque_limit_scale = float(scale)
         gains = self.query_speed_gain_by_database
-        if not isinstance(gains, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 5
-            for v in gains.values()
-        ):
+        if not _number_map(gains, lambda v: 0 <= v <= 5):
             raise ValueError(
                 "query_speed_gain_by_database must map database names to gains from 0 to 5, "
                 f"not {gains!r}"
             )
+
+
+def _number_map(values, within) -> bool:
+    """Whether ``values`` is a dict of numbers (bools are not) that each pass ``within``."""
+    return isinstance(values, dict) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and within(v)
+        for v in values.values()
+    )
 
 
 @dataclass
